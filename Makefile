@@ -1,0 +1,56 @@
+# The two front-door commands: `make demo` and `make test` (README.md).
+SHELL := /bin/bash
+.SHELLFLAGS := -eu -o pipefail -c
+.DEFAULT_GOAL := help
+
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.backlash-installed
+PKGS := src/backlash_plant src/backlash_mpc src/backlash_pi src/backlash_tools
+PKG_FILES := $(foreach p,$(PKGS),$(p)/setup.py $(p)/setup.cfg $(p)/package.xml)
+
+# Small dense linear algebra must run single-threaded (docs/BENCHMARKS.md).
+export OPENBLAS_NUM_THREADS := 1
+export OMP_NUM_THREADS := 1
+export MKL_NUM_THREADS := 1
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export PYTHONDONTWRITEBYTECODE := 1
+
+.PHONY: help setup test demo bench build clean
+
+help:
+	@echo "make demo   set up .venv and run the paper's benchmark (MPC and PI), recorded and analysed under runs/"
+	@echo "make test   set up .venv and run the whole test suite"
+	@echo "make bench  run the benchmarks (tables on stdout; figures in docs/BENCHMARKS.md)"
+	@echo "make build  colcon build --symlink-install into install/ (ros2 run layout)"
+
+setup: $(STAMP)
+
+$(STAMP): requirements.txt $(PKG_FILES)
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check --upgrade pip
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps $(foreach p,$(PKGS),-e $(p))
+	$(PY) -c "import rclpy, backlash_plant, backlash_mpc, backlash_pi, backlash_tools"
+	@touch $@
+
+test: setup
+	@export ROS_LOG_DIR=$$(mktemp -d); \
+	$(PY) -m pytest tests -n 2 --timeout=600 -p no:cacheprovider; \
+	rc=$$?; rm -rf "$$ROS_LOG_DIR"; exit $$rc
+
+demo: setup
+	@export ROS_LOG_DIR=$$(mktemp -d); \
+	$(VENV)/bin/backlash demo --out runs; \
+	rc=$$?; rm -rf "$$ROS_LOG_DIR"; exit $$rc
+
+bench: setup
+	@for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b; done
+
+build: setup
+	$(VENV)/bin/colcon --log-base build/colcon-log build --symlink-install --base-paths src \
+	  --build-base build --install-base install
+
+clean:
+	rm -rf build install log runs

@@ -1,0 +1,1 @@
+"""backlash_mpc"""
