@@ -9,6 +9,6 @@ os.environ.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="backlash-roslog-")
 
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
 _index = int(_worker[2:]) if _worker.startswith("gw") and _worker[2:].isdigit() else 0
-# Distinct per run (pid) and per worker, inside the valid range 1..101 (excl. 0).
-os.environ["BACKLASH_TEST_DOMAIN_BASE"] = str(10 + (os.getppid() % 40) * 2 + _index)
-os.environ["ROS_DOMAIN_ID"] = os.environ["BACKLASH_TEST_DOMAIN_BASE"]
+# One domain per run and worker; a caller may pin the base (BACKLASH_TEST_DOMAIN_BASE).
+_base = int(os.environ.get("BACKLASH_TEST_DOMAIN_BASE", str(10 + (os.getpid() % 20) * 4)))
+os.environ["ROS_DOMAIN_ID"] = str(_base + _index)
