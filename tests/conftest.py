@@ -10,5 +10,6 @@ os.environ.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="backlash-roslog-")
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
 _index = int(_worker[2:]) if _worker.startswith("gw") and _worker[2:].isdigit() else 0
 # One domain per run and worker; a caller may pin the base (BACKLASH_TEST_DOMAIN_BASE).
-_base = int(os.environ.get("BACKLASH_TEST_DOMAIN_BASE", str(10 + (os.getpid() % 20) * 4)))
+_run = os.environ.get("PYTEST_XDIST_TESTRUNUID", str(os.getpid()))
+_base = int(os.environ.get("BACKLASH_TEST_DOMAIN_BASE", str(10 + (sum(map(ord, _run)) % 20) * 4)))
 os.environ["ROS_DOMAIN_ID"] = str(_base + _index)
