@@ -1,0 +1,119 @@
+"""Offline closed-loop simulator: the plant and a controller at the sampling rate, no ROS.
+
+The loop follows the sampling convention of docs/INTERFACES.md exactly, so a run
+through the ROS nodes in lockstep gives the same numbers at every sample.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from backlash_plant import BacklashPlant
+from backlash_pi import PIController, pi_params_for
+
+from .metrics import Trace
+from .scenario import Scenario
+
+CONTROLLERS = ("mpc", "pi")
+
+
+def make_controller(scenario: Scenario, controller: str, config: str | None = None,
+                    solver: str | None = None):
+    """The core controller for ``scenario``: ``"mpc"`` (SwitchedMPC) or ``"pi"`` (PIController)."""
+    if controller == "pi":
+        if solver is not None:
+            raise ValueError("--solver applies to the MPC only")
+        return PIController(pi_params_for(config, scenario.pi))
+    if controller == "mpc":
+        from backlash_mpc import SwitchedMPC
+        kwargs = {}
+        solver = solver or scenario.mpc.get("solver")
+        if solver:
+            kwargs["solver"] = solver
+        return SwitchedMPC(config or scenario.mpc.get("config", "paper-tuned"),
+                           plant_params=scenario.plant, tau=scenario.period, **kwargs)
+    raise ValueError(f"controller = {controller!r}: must be one of {', '.join(CONTROLLERS)}")
+
+
+@dataclass
+class SimResult:
+    """Every sample of a run: index k = 0..n for states, k = 0..n-1 for control steps."""
+
+    scenario: Scenario
+    label: str
+    t_ns: np.ndarray          # (n+1,) sample stamps
+    x: np.ndarray             # (n+1, 5) plant state [w_m, w_l, th_m, th_l, th_b]
+    gear_mode: np.ndarray     # (n+1,) plant mode code
+    gear_torque: np.ndarray   # (n+1,)
+    T_m: np.ndarray           # (n,) u_k, held over [t_k, t_k+1]
+    T_l: np.ndarray           # (n+1,) T_l(t_k)
+    w_ref: np.ndarray         # (n+1,) w_ref(t_k)
+    ctrl_mode: np.ndarray     # (n,)
+    fallback: np.ndarray      # (n,) bool
+    compute_time: np.ndarray  # (n,) s
+    events: list              # GearEvent
+    event_step: list          # index k of the step [t_k, t_k+1] each event fell in
+    u_init: float = 0.0
+    wall_time: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    def trace(self) -> Trace:
+        x = self.x
+        T_m = np.append(self.T_m, np.nan)
+        return Trace(t=self.t_ns * 1e-9, w_m=x[:, 0], w_l=x[:, 1], dtheta=x[:, 2] - x[:, 3],
+                     T_m=T_m, T_l=self.T_l, w_ref=self.w_ref,
+                     events=[{"time": e.time, "kind": e.kind, "flank": e.flank,
+                              "relative_speed": e.relative_speed} for e in self.events],
+                     fallback=self.fallback, initial_mode=int(self.gear_mode[0]),
+                     breakpoints=self.scenario.reference.change_times() + self.scenario.load_torque.change_times(),
+                     load_steps=self.scenario.load_torque.change_times(),
+                     period=self.scenario.period, label=self.label)
+
+
+def simulate(scenario: Scenario, controller: str = "mpc", config: str | None = None,
+             solver: str | None = None, ctrl=None) -> SimResult:
+    """Run ``scenario`` in closed loop with the named controller (or a given ``ctrl``)."""
+    ctrl = ctrl if ctrl is not None else make_controller(scenario, controller, config, solver)
+    n = scenario.n_steps
+    period = scenario.period
+    pns = scenario.period_ns
+    x0, u_init = scenario.initial_state()
+    plant = BacklashPlant(scenario.plant, x0)
+    ctrl.reset(u_init)
+    w_ref = scenario.reference_samples()
+    T_l = scenario.load_torque_samples()
+    X = np.empty((n + 1, 5))
+    gmode = np.empty(n + 1, dtype=np.int8)
+    gtorque = np.empty(n + 1)
+    T_m = np.empty(n)
+    cmode = np.empty(n, dtype=np.int8)
+    fb = np.zeros(n, dtype=bool)
+    ctime = np.empty(n)
+    event_step = []
+    X[0] = plant.state
+    gmode[0] = plant.mode_code
+    gtorque[0] = plant.gear_torque
+    clock = time.perf_counter
+    t_start = clock()
+    for k in range(n):
+        x = X[k]
+        t0 = clock()
+        u = ctrl.update(k * period, period, x[0], x[1], x[2] - x[3], w_ref[k], T_l[k])
+        ctime[k] = clock() - t0
+        info = ctrl.info
+        cmode[k] = info.mode_code
+        fb[k] = info.fallback
+        T_m[k] = u
+        n_ev = len(plant.events)
+        X[k + 1] = plant.step(u, T_l[k], period)
+        event_step.extend([k] * (len(plant.events) - n_ev))
+        gmode[k + 1] = plant.mode_code
+        gtorque[k + 1] = plant.gear_torque
+    wall = clock() - t_start
+    label = controller if config is None else f"{controller}:{config}"
+    return SimResult(scenario=scenario, label=label, t_ns=np.arange(n + 1, dtype=np.int64) * pns,
+                     x=X, gear_mode=gmode, gear_torque=gtorque, T_m=T_m, T_l=T_l, w_ref=w_ref,
+                     ctrl_mode=cmode, fallback=fb, compute_time=ctime, events=list(plant.events),
+                     event_step=event_step, u_init=u_init, wall_time=wall)
