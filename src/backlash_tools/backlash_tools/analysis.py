@@ -1,0 +1,29 @@
+"""``backlash analyze``: the metrics table of recorded runs (the code of ``backlash sim``)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .metrics import compute_metrics, format_table
+from .recording import read_trace
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="backlash analyze", description=__doc__)
+    p.add_argument("bags", nargs="+", metavar="BAG", help="bag folders or .mcap files")
+    p.add_argument("--json", action="store_true", help="print a JSON list, one object per run")
+    args = p.parse_args(argv)
+    rows = []
+    for i, bag in enumerate(args.bags):
+        if len(args.bags) > 1:
+            print(f"[{i + 1}/{len(args.bags)}] reading {bag}", file=sys.stderr)
+        m = compute_metrics(read_trace(bag))
+        m["bag"] = str(bag)
+        rows.append(m)
+    if args.json:
+        json.dump(rows, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(format_table(rows))
+    return 0

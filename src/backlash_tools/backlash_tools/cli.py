@@ -1,0 +1,66 @@
+"""The ``backlash`` command: one entry point, a sub-command per tool.
+
+    backlash sim SCENARIO --controller mpc|pi [--config NAME] [--solver NAME] --out BAG_DIR [--json]
+    backlash run SCENARIO --controller mpc|pi [--config NAME] [--clock sim|wall] --out BAG_DIR [--json]
+    backlash replay BAG [--rate X] [--topics ...] [--loop] [--clock]
+    backlash analyze BAG... [--json]
+    backlash export BAG --csv DIR
+    backlash plot BAG... -o FILE.png
+    backlash regions [--config NAME] [--json]
+    backlash demo [--out DIR]
+
+Bad input (a malformed scenario, an unknown configuration, an unreadable bag)
+ends with one line ``backlash <cmd>: error: ...`` and exit status 2, no traceback.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+
+# Before numpy is imported by any sub-command (docs/BENCHMARKS.md).
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+COMMANDS = {
+    "sim": ("backlash_tools.simcli", "run the closed loop offline (no ROS) and record it"),
+    "run": ("backlash_tools.run", "run the closed loop through the ROS nodes and record it"),
+    "replay": ("backlash_tools.replay", "publish a recorded bag with its timing"),
+    "analyze": ("backlash_tools.analysis", "metrics table of one or more recorded runs"),
+    "export": ("backlash_tools.export", "write one CSV per topic of a bag"),
+    "plot": ("backlash_tools.plot", "draw the paper's Fig. 3 for one or more runs"),
+    "regions": ("backlash_mpc.regions", "explicit MPC region counts and validation"),
+    "demo": ("backlash_tools.demo", "the paper's benchmark through the ROS nodes, MPC and PI"),
+}
+
+
+def usage() -> str:
+    lines = ["usage: backlash <command> [options]   (backlash <command> --help)", "", "commands:"]
+    lines += [f"  {name:<8} {help_}" for name, (_, help_) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(usage())
+        return 0
+    cmd, rest = argv[0], argv[1:]
+    if cmd not in COMMANDS:
+        print(f"backlash: error: unknown command {cmd!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[cmd][0])
+    from backlash_plant.validation import ConfigError
+    try:
+        rc = module.main(rest)
+    except ConfigError as exc:
+        print(f"backlash {cmd}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"backlash {cmd}: interrupted", file=sys.stderr)
+        return 130
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,158 @@
+"""Runs as bags: the messages of an offline run, and a bag read back as a metrics Trace.
+
+``sim_messages`` emits exactly the messages the nodes publish in lockstep (same
+topics, types, stamps; log time = sample time), so ``backlash analyze`` treats a
+``backlash sim`` bag and a ``backlash run`` bag alike.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from backlash_plant import topics as T
+from backlash_plant.validation import ConfigError
+
+from .metrics import Trace
+
+
+def check_output(out) -> None:
+    """Refuse an output folder that exists and is not empty, or cannot be created."""
+    p = Path(out)
+    if p.exists() and (not p.is_dir() or any(p.iterdir())):
+        raise ConfigError(f"--out {out}: exists and is not an empty folder; choose a new path")
+    parent = p.parent if str(p.parent) else Path(".")
+    probe = parent
+    while not probe.exists():
+        probe = probe.parent
+    import os
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ConfigError(f"--out {out}: {probe} is not writable")
+
+
+def sim_messages(res):
+    """Yield (topic, msg, log_time_ns) for a SimResult, in publication order."""
+    n = len(res.T_m)
+    x = res.x
+    ns = res.t_ns
+    sc = res.scenario
+    ref_changes = _changes(res.w_ref)
+    tl_changes = _changes(res.T_l)
+    ev_by_step: dict[int, list] = {}
+    for e, k in zip(res.events, res.event_step):
+        ev_by_step.setdefault(k, []).append(e)
+    for k in range(n + 1):
+        t = int(ns[k])
+        if k in ref_changes:
+            yield T.SPEED_REFERENCE, T.speed_reference(t, res.w_ref[k]), t
+        if k in tl_changes:
+            yield T.LOAD_TORQUE, T.load_torque(t, res.T_l[k]), t
+        yield T.CLOCK, T.clock(t), t
+        Tm_prev = res.u_init if k == 0 else res.T_m[k - 1]
+        Tl_prev = res.T_l[0] if k == 0 else res.T_l[k - 1]
+        yield T.JOINT_STATES, T.joint_states(t, x[k], Tm_prev, Tl_prev), t
+        yield T.GEAR_STATE, T.gear_state(t, x[k, 2] - x[k, 3], x[k, 4], int(res.gear_mode[k]),
+                                         res.gear_torque[k]), t
+        if k > 0 and (k - 1) in ev_by_step:
+            yield T.GEAR_EVENTS, T.gear_events(t, ev_by_step[k - 1]), t
+        if k < n:
+            yield T.MOTOR_TORQUE_COMMAND, T.motor_torque_command(t, res.T_m[k]), t
+            yield T.CONTROLLER_STATE, T.controller_state(t, int(res.ctrl_mode[k]), bool(res.fallback[k]),
+                                                         float(res.compute_time[k])), t
+    del sc
+
+
+def _changes(values) -> set[int]:
+    v = np.asarray(values)
+    return {0} | set((np.nonzero(v[1:] != v[:-1])[0] + 1).tolist())
+
+
+def write_sim_bag(res, out) -> Path:
+    """Write a SimResult as a rosbag2-compatible MCAP bag folder."""
+    from .bag import BagWriter
+    with BagWriter(out) as w:
+        for topic in (T.CLOCK, T.JOINT_STATES, T.GEAR_STATE, T.GEAR_EVENTS, T.MOTOR_TORQUE_COMMAND,
+                      T.SPEED_REFERENCE, T.LOAD_TORQUE, T.CONTROLLER_STATE):
+            w.add_topic(topic, T.TYPES[topic])
+        for topic, msg, t in sim_messages(res):
+            w.write_msg(topic, msg, t)
+    return Path(out)
+
+
+def read_trace(path, label: str | None = None, progress=None) -> Trace:
+    """Rebuild the metrics Trace of a recorded run from its messages.
+
+    Samples are the ``/joint_states`` stamps; ``w_ref`` and ``T_l`` at each sample
+    are the latest profile values with stamp <= the sample; events come from
+    ``/gear_events`` (exact times), fallbacks from ``/controller_state``.
+    """
+    from .bag import BagReader
+    js: dict[int, tuple] = {}
+    gear: dict[int, tuple] = {}
+    cmd: dict[int, float] = {}
+    fb: dict[int, bool] = {}
+    ref_sched: list[tuple[int, float]] = []
+    tl_sched: list[tuple[int, float]] = []
+    events: list[dict] = []
+    reader = BagReader(path)
+    for topic, _log, msg in reader.messages(topics=[T.JOINT_STATES, T.GEAR_STATE, T.GEAR_EVENTS,
+                                                    T.MOTOR_TORQUE_COMMAND, T.SPEED_REFERENCE,
+                                                    T.LOAD_TORQUE, T.CONTROLLER_STATE]):
+        if topic == T.JOINT_STATES:
+            s, w_m, w_l, th_m, th_l = T.parse_joint_states(msg)
+            js[s] = (w_m, w_l, th_m - th_l)
+        elif topic == T.GEAR_STATE:
+            gear[T.stamp_ns(msg.header.stamp)] = tuple(msg.position)
+        elif topic == T.GEAR_EVENTS:
+            events.extend(T.parse_gear_events(msg))
+        elif topic == T.MOTOR_TORQUE_COMMAND:
+            s, u = T.parse_motor_torque_command(msg)
+            cmd[s] = u
+        elif topic == T.SPEED_REFERENCE:
+            ref_sched.append(T.parse_speed_reference(msg))
+        elif topic == T.LOAD_TORQUE:
+            tl_sched.append(T.parse_load_torque(msg))
+        elif topic == T.CONTROLLER_STATE:
+            fb[T.stamp_ns(msg.header.stamp)] = msg.position[1] != 0.0
+    if not js:
+        raise ConfigError(f"{path}: no {T.JOINT_STATES} messages; not a run of this stack")
+    if not ref_sched:
+        raise ConfigError(f"{path}: no {T.SPEED_REFERENCE} messages; cannot compute tracking metrics")
+    stamps = np.array(sorted(js))
+    vals = np.array([js[s] for s in stamps])
+    t = (stamps - stamps[0]) * 1e-9 + stamps[0] * 1e-9
+    w_ref = _schedule(ref_sched, stamps)
+    T_l = _schedule(tl_sched, stamps) if tl_sched else np.zeros(len(stamps))
+    T_m = np.array([cmd.get(int(s), np.nan) for s in stamps])
+    fallback = np.array([fb.get(int(s), False) for s in stamps[:-1]])
+    period = float(np.median(np.diff(stamps))) * 1e-9 if len(stamps) > 1 else 250e-6
+    g0 = gear.get(int(stamps[0]))
+    initial_mode = int(g0[2]) if g0 else 0
+    events.sort(key=lambda e: e["time"])
+    ref_bp = sorted({s * 1e-9 for s, _ in ref_sched if s > stamps[0]})
+    tl_bp = sorted({s * 1e-9 for s, _ in tl_sched if s > stamps[0]})
+    return Trace(t=t, w_m=vals[:, 0], w_l=vals[:, 1], dtheta=vals[:, 2], T_m=T_m, T_l=T_l, w_ref=w_ref,
+                 events=events, fallback=fallback, initial_mode=initial_mode,
+                 breakpoints=sorted(set(ref_bp + tl_bp)), load_steps=tl_bp, period=period,
+                 label=label if label is not None else Path(path).name)
+
+
+def _schedule(sched, stamps) -> np.ndarray:
+    """Value in force at each stamp: the latest entry with stamp <= it (first entry before)."""
+    sched = sorted(sched)
+    st = np.array([s for s, _ in sched], dtype=np.int64)
+    v = np.array([x for _, x in sched])
+    idx = np.searchsorted(st, stamps, side="right") - 1
+    return v[np.clip(idx, 0, None)]
+
+
+def gear_samples(path):
+    """(stamps_ns, dtheta, th_b, mode, gear_torque) arrays of ``/gear_state`` (for plots)."""
+    from .bag import BagReader
+    rows = []
+    for _topic, _log, msg in BagReader(path).messages(topics=[T.GEAR_STATE]):
+        rows.append((T.stamp_ns(msg.header.stamp),) + tuple(msg.position))
+    if not rows:
+        return None
+    a = np.array(rows)
+    return a[:, 0].astype(np.int64), a[:, 1], a[:, 2], a[:, 3], a[:, 4]
