@@ -1,0 +1,172 @@
+"""Switched MPC controller (paper, sec. 4): the controller interface of docs/INTERFACES.md.
+
+``SwitchedMPC(config, plant_params, tau, solver)`` designs the four controllers of
+sec. 4.3 (design.py) once; each ``update`` picks one by the rule of Fig. 2
+(switching.py), solves its QP (or evaluates its explicit law) at the measured state,
+and returns ``T_m = u_k = u_{k-1} + Delta u_k``, clipped to ``|T_m| <= x_max[u]``.
+
+Measurements must be finite: ``update`` raises ValueError on NaN/inf inputs (the
+controller never guesses a state) and on a period different from the design tau.
+The output itself is always finite and within the torque limit; when the hard QP is
+infeasible the soft fallback of solvers.py is used and counted (``fallback_count``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from backlash_plant.params import SAMPLE_PERIOD, PlantParams
+
+from .config import MPCConfig, load_config
+from .design import CONTROLLERS, MODE_NAMES, design
+from .solvers import SOLVERS, SoftFallback, SolverFailure
+from .switching import Switch
+
+SOLVER_NAMES = ("daqp", "osqp", "explicit")
+
+
+@dataclass
+class MPCInfo:
+    """What the last ``update`` did."""
+
+    mode: str = ""          #: positive_contact, negative_contact, positive_backlash, negative_backlash
+    mode_code: int = 0      #: +1, -1, +2, -2 (docs/INTERFACES.md)
+    fallback: bool = False  #: the hard QP was infeasible and the soft fallback was used
+    du: float = 0.0         #: Delta u_k [N m]
+    time: float = float("nan")
+
+
+class SwitchedMPC:
+    """Switched MPC of the drive train with backlash (four controllers, Fig. 2 switching).
+
+    Parameters
+    ----------
+    config : str, path or MPCConfig
+        Named configuration (``available_configs()``), YAML path, or an MPCConfig.
+    plant_params : PlantParams, optional
+        Design model parameters (Table 1 by default).
+    tau : float
+        Sample time of the design [s]; ``update`` refuses any other period.
+    solver : {"daqp", "osqp", "explicit"}
+        Online QP solver or the explicit (multi-parametric) law.
+    cache_dir : path, optional (keyword)
+        Where the explicit regions are cached (default: see explicit.cache_dir).
+    """
+
+    def __init__(self, config="paper-tuned", plant_params: PlantParams | None = None,
+                 tau: float = SAMPLE_PERIOD, solver: str = "daqp", *, cache_dir=None):
+        if solver not in SOLVER_NAMES:
+            raise ValueError(f"solver = {solver!r}: must be one of {', '.join(map(repr, SOLVER_NAMES))}")
+        self.config: MPCConfig = load_config(config)
+        self.plant_params = plant_params if plant_params is not None else PlantParams()
+        tau = float(tau)
+        if not (math.isfinite(tau) and tau > 0.0):
+            raise ValueError(f"tau = {tau!r}: must be a finite sample time > 0 s")
+        self.tau = tau
+        self.solver_name = solver
+        self.designs = design(self.config, self.plant_params, tau)
+        self.fallbacks = {name: SoftFallback(d.qp) for name, d in self.designs.items()}
+        self.laws = None
+        self.regions_file = None
+        if solver == "explicit":
+            from .explicit import ExplicitSolver, cache_key, explicit_laws
+            key = cache_key(self.config.to_dict(), self.plant_params.to_dict(), tau)
+            self.laws, self.regions_file = explicit_laws(self.designs, self.plant_params.alpha, key,
+                                                         cache=cache_dir)
+            solvers = {n: ExplicitSolver(self.laws[n], d.qp, self.fallbacks[n])
+                       for n, d in self.designs.items()}
+        else:
+            cls = SOLVERS[solver]
+            solvers = {n: cls(d.qp, self.fallbacks[n]) for n, d in self.designs.items()}
+        self.solvers = solvers
+        self._by_code = {CONTROLLERS[n][0]: solvers[n] for n in solvers}
+        self.u_max = min(d.qp.u_max for d in self.designs.values())
+        self._switch = Switch(self.config.switching, self.plant_params.alpha)
+        self._xc = np.zeros(6)       # [w_m, e_l, dtheta, u_{k-1}, w_ref, T_l]
+        self._xb = np.zeros(5)       # [w_m, w_l, dtheta, u_{k-1}, T_l]
+        self.info = MPCInfo()
+        self.reset()
+
+    # ------------------------------------------------------------------ interface
+    def reset(self, u_prev: float = 0.0) -> None:
+        """Clear the memory; u_{k-1} := u_prev (must be finite and within the torque limit)."""
+        u = float(u_prev)
+        if not math.isfinite(u) or abs(u) > self.u_max:
+            raise ValueError(f"u_prev = {u_prev!r}: must be a finite torque within "
+                             f"+-{self.u_max:g} N m")
+        self._u = u
+        self._switch.reset()
+        self.fallback_count = 0
+        self.steps = 0
+        self.info = MPCInfo()
+
+    def update(self, time, period, w_m, w_l, dtheta, w_ref, T_l) -> float:
+        """One sample: measured state -> motor torque T_m = u_{k-1} + Delta u_k [N m].
+
+        Raises ValueError if ``period`` differs from the design tau or a measurement
+        is not finite.
+        """
+        if not abs(float(period) - self.tau) <= 1e-9 * self.tau:
+            raise ValueError(f"period = {period!r} s: this controller was designed for "
+                             f"tau = {self.tau!r} s; redesign it with tau={period!r}")
+        w_m, w_l, dtheta, w_ref, T_l = (float(w_m), float(w_l), float(dtheta), float(w_ref),
+                                        float(T_l))
+        if not (math.isfinite(w_m) and math.isfinite(w_l) and math.isfinite(dtheta)
+                and math.isfinite(w_ref) and math.isfinite(T_l)):
+            raise ValueError(f"non-finite measurement: w_m={w_m!r}, w_l={w_l!r}, "
+                             f"dtheta={dtheta!r}, w_ref={w_ref!r}, T_l={T_l!r}")
+        e_l = w_l - w_ref
+        code = self._switch.select(dtheta, e_l)
+        u_prev = self._u
+        if code == 1 or code == -1:
+            x = self._xc
+            x[0] = w_m
+            x[1] = e_l
+            x[2] = dtheta
+            x[3] = u_prev
+            x[4] = w_ref
+            x[5] = T_l
+        else:
+            x = self._xb
+            x[0] = w_m
+            x[1] = w_l
+            x[2] = dtheta
+            x[3] = u_prev
+            x[4] = T_l
+        try:
+            du, fb = self._by_code[code].solve(x)
+        except SolverFailure:
+            du, fb = 0.0, True            # hold the torque rather than stall
+        if not math.isfinite(du):
+            du, fb = 0.0, True
+        u = u_prev + du
+        um = self.u_max
+        if u > um:
+            u = um
+        elif u < -um:
+            u = -um
+        self._u = u
+        self.steps += 1
+        if fb:
+            self.fallback_count += 1
+        info = self.info
+        info.mode = MODE_NAMES[code]
+        info.mode_code = code
+        info.fallback = fb
+        info.du = u - u_prev
+        info.time = time
+        return u
+
+    # ------------------------------------------------------------------ extras
+    @property
+    def u_prev(self) -> float:
+        """u_{k-1}: the last torque returned (or set by reset)."""
+        return self._u
+
+    def region_counts(self) -> dict:
+        """Explicit solver only: per controller {regions, laws, ...} (explicit.ExplicitLaw.summary)."""
+        if self.laws is None:
+            raise RuntimeError("region counts exist only for solver='explicit'")
+        return {n: law.summary() for n, law in self.laws.items()}
