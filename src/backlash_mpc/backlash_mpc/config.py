@@ -284,8 +284,12 @@ class MPCConfig:
                    switching=SwitchingConfig.from_dict(data.get("switching")),
                    description=desc.strip())
 
+    def design_dict(self) -> dict[str, Any]:
+        """The part that determines the four QPs (not the switching rule): the region-cache key."""
+        return {"contact": self.contact.to_dict(), "backlash": self.backlash.to_dict()}
+
     def to_dict(self) -> dict[str, Any]:
-        """Resolved mapping (round-trips through ``from_dict``); used for the cache key."""
+        """Resolved mapping (round-trips through ``from_dict``)."""
         return {"description": self.description, "contact": self.contact.to_dict(),
                 "backlash": self.backlash.to_dict(), "switching": asdict(self.switching)}
 

@@ -72,7 +72,7 @@ class SwitchedMPC:
         self.regions_file = None
         if solver == "explicit":
             from .explicit import ExplicitSolver, cache_key, explicit_laws
-            key = cache_key(self.config.to_dict(), self.plant_params.to_dict(), tau)
+            key = cache_key(self.config.design_dict(), self.plant_params.to_dict(), tau)
             self.laws, self.regions_file = explicit_laws(self.designs, self.plant_params.alpha, key,
                                                          cache=cache_dir)
             solvers = {n: ExplicitSolver(self.laws[n], d.qp, self.fallbacks[n])

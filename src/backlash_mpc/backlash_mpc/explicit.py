@@ -26,7 +26,10 @@ thinner than R_MIN) gets the same soft fallback as the online solvers.
 Regions are cached in an ``.npz`` file under the cache dir (``$BACKLASH_CACHE_DIR``,
 else ``$XDG_CACHE_HOME/backlash/explicit``, else ``~/.cache/backlash/explicit``) named by
 a hash of (configuration, plant parameters, tau, format version), so a change of any
-of them regenerates the regions.
+of them regenerates the regions. The configuration enters through its controller
+sections (``MPCConfig.design_dict``): the switching rule does not change the QPs, so
+configurations differing only in it share one file. The file also stores a fingerprint
+of each QP's matrices, checked on load.
 """
 from __future__ import annotations
 
@@ -243,7 +246,7 @@ def cache_dir(path=None) -> Path:
 
 
 def cache_key(config_dict: dict, plant_dict: dict, tau: float) -> str:
-    """Hash of (configuration, plant parameters, tau, format version)."""
+    """Hash of (configuration's controller sections, plant parameters, tau, format version)."""
     blob = json.dumps({"format": FORMAT_VERSION, "config": config_dict, "plant": plant_dict,
                        "tau": repr(float(tau))}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]

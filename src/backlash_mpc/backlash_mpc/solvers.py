@@ -18,7 +18,9 @@ used whenever the hard QP is infeasible:
 2. otherwise relax the state rows (16) except the torque bound by one slack
    ``eps >= 0`` (L1 exact penalty plus a small quadratic term), keeping the Delta u
    bounds (15) and ``|u_k| <= u_max`` hard. This QP is always feasible
-   because ``|u_{k-1}| <= u_max`` always holds (the controller's outputs are clipped).
+   because ``|u_{k-1}| <= u_max`` always holds (the controller's outputs are clipped);
+3. for a parameter with ``|u_{k-1}| > u_max`` (not reachable through the controller)
+   the torque row is relaxed too; only the Delta u box stays hard.
 
 The returned torque is clipped to ``+-u_max`` by the controller in every case, so the
 output is always finite and within the limits.
@@ -59,19 +61,22 @@ class SoftFallback:
         m, nz = qp.G.shape
         # stage 1: hard QP without the parameter-only rows
         self._hard = _daqp_model(qp.H, qp.q0, qp.G, qp.W, np.full(m, -_INF))
-        # stage 2: variables [z, eps]; soft rows get -eps
-        A = np.zeros((m + 1, nz + 1))
-        A[:m, :nz] = qp.G
-        A[:m, nz] = -qp.soft.astype(float)
-        A[m, nz] = -1.0                        # -eps <= 0
-        self._A_soft = A
+        # stage 2: variables [z, eps]; soft rows get -eps. Stage 3 (only reachable when
+        # |u_{k-1}| > u_max, which the controller never produces): every state row soft.
+        lam = np.linalg.eigvalsh(qp.H)
+        self._Hnorm = float(lam.max())
         Hs = np.zeros((nz + 1, nz + 1))
         Hs[:nz, :nz] = qp.H
-        lam = np.linalg.eigvalsh(qp.H)
         Hs[nz, nz] = max(float(lam.min()), 1e-9 * float(lam.max()))
-        self._Hs = Hs
-        self._Hnorm = float(lam.max())
-        self._soft = _daqp_model(Hs, np.zeros(nz + 1), A, np.zeros(m + 1), np.full(m + 1, -_INF))
+        state_rows = np.array([not lab.startswith("du[") for lab in qp.labels], dtype=bool)
+        self._relaxed = []
+        for mask in (qp.soft, state_rows):
+            A = np.zeros((m + 1, nz + 1))
+            A[:m, :nz] = qp.G
+            A[:m, nz] = -mask.astype(float)
+            A[m, nz] = -1.0                        # -eps <= 0
+            self._relaxed.append(_daqp_model(Hs, np.zeros(nz + 1), A, np.zeros(m + 1),
+                                             np.full(m + 1, -_INF)))
         self._fs = np.zeros(nz + 1)
         self._bs = np.zeros(m + 1)
 
@@ -94,10 +99,11 @@ class SoftFallback:
         fs[nz] = 1e3 * grad + 1.0
         bs[:-1] = h
         bs[-1] = 0.0
-        self._soft.update(f=fs, bupper=bs)
-        z, _, flag, _ = self._soft.solve()
-        if flag >= 1 and np.all(np.isfinite(z)):
-            return float(z[0])
+        for model in self._relaxed:
+            model.update(f=fs, bupper=bs)
+            z, _, flag, _ = model.solve()
+            if flag >= 1 and np.all(np.isfinite(z)):
+                return float(z[0])
         raise SolverFailure(f"{qp.name}: soft fallback QP failed (DAQP exit flag {flag}) at x = {x!r}")
 
 
@@ -143,11 +149,13 @@ class DaqpSolver(OnlineSolver):
     def __init__(self, qp: CondensedQP, fallback: SoftFallback | None = None):
         super().__init__(qp, fallback)
         self._model = _daqp_model(qp.H, qp.q0, qp.G, qp.W, np.full(self._m, -_INF))
+        self.last_z = None       #: full optimiser [Delta u_k, Delta u_k+1] of the last hard solve
 
     def _solve(self, q, h):
         self._model.update(f=q, bupper=h)
         z, _, flag, _ = self._model.solve()
         if flag >= 1:
+            self.last_z = z
             return float(z[0])
         return None
 
@@ -158,6 +166,9 @@ class OsqpSolver(OnlineSolver):
     The decision is whitened, ``z = L^-T y`` with ``H = L L'`` (Cholesky), so that OSQP
     sees ``P = I``: the two moves of the contact QPs are strongly correlated (cond(H)
     up to 2e4) and ADMM would otherwise need thousands of iterations at 1e-10.
+    A solve that stalls after a warm start is retried once from a cold start; if OSQP
+    still does not converge the step goes to the fallback (counted as one, and in
+    ``not_converged``), which solves the hard QP exactly when it is feasible.
     """
 
     name = "osqp"
@@ -172,21 +183,33 @@ class OsqpSolver(OnlineSolver):
         L = np.linalg.cholesky(qp.H)
         Li = np.linalg.inv(L)                  # y = L' z, z = Li' y
         self._Li = Li                          # q_y = Li q
-        self._z0 = Li[:, 0].copy()             # Delta u_k = z[0] = Li[:, 0] . y
         Gy = qp.G @ Li.T
-        self._ok = (osqp.SolverStatus.OSQP_SOLVED,)
+        St = osqp.SolverStatus
+        self._ok = (St.OSQP_SOLVED,)
+        self._infeasible = (St.OSQP_PRIMAL_INFEASIBLE, St.OSQP_PRIMAL_INFEASIBLE_INACCURATE)
+        self._zero_x, self._zero_y = np.zeros(qp.n_z), np.zeros(self._m)
+        self.not_converged = 0   #: solves handed to the fallback because OSQP did not converge
         self._prob = osqp.OSQP()
         self._prob.setup(P=sparse.csc_matrix(np.eye(qp.n_z)), q=Li @ qp.q0,
                          A=sparse.csc_matrix(Gy), l=np.full(self._m, -np.inf), u=qp.W.copy(),
                          **self.SETTINGS)
         self.last_status = None
+        self.last_z = None
 
     def _solve(self, q, h):
-        self._prob.update(q=self._Li @ q, u=h)
-        res = self._prob.solve()
+        prob = self._prob
+        prob.update(q=self._Li @ q, u=h)
+        res = prob.solve(raise_error=False)
+        if res.info.status_val not in self._ok and res.info.status_val not in self._infeasible:
+            # a warm start far from the new solution can stall ADMM at 1e-10: retry cold once
+            prob.warm_start(x=self._zero_x, y=self._zero_y)
+            res = prob.solve(raise_error=False)
         self.last_status = res.info.status
         if res.info.status_val in self._ok and np.all(np.isfinite(res.x)):
-            return float(self._z0 @ res.x)
+            self.last_z = self._Li.T @ res.x
+            return float(self.last_z[0])
+        if res.info.status_val not in self._infeasible:
+            self.not_converged += 1
         return None
 
 
