@@ -1,14 +1,37 @@
 """Exact event-driven simulation of the PWA drive train, eqs. 1-8.
 
 Within a mode the dynamics are affine with held inputs, so the state is advanced
-by the matrix exponential of the augmented system ``[x; u; w]``. Gear events
-(impact: backlash -> contact; release: contact -> backlash) are located by
-root finding on the exact solution. Events are bracketed cheaply: for each mode
-the event functions and their time derivatives at a grid of instants inside the
-sample are precomputed as rows of one matrix, so a step with no event costs one
-small matrix-vector product and the state update; a sign change, or a dip
-between grid points that a cubic Hermite model cannot rule out, is refined on
-the exact solution (brentq, |dt| < 1e-14 s).
+by the matrix exponential of the augmented system ``[z; T_m; T_l]``. Gear events
+(impact: backlash -> contact; release: contact -> backlash) are the first zeros
+of the event functions ``g`` of the mode, which are positive while it holds:
+
+* backlash: ``alpha - th_b`` (impact on +alpha) and ``alpha + th_b`` (on -alpha);
+* positive / negative contact: ``+s`` / ``-s`` with
+  ``s = d(dtheta)/dt + (c/b)(dtheta - th_b)``, so that ``b*s`` is the gear torque
+  (conditions (2)-(3)).
+
+Events are *proved* absent rather than sampled for. Along the exact solution
+``g'' = K exp(A3 t) v0``, where ``A3`` is the 3x3 dynamics of ``y = [w_m, w_l,
+dtheta - th_b]`` in the mode and ``v0 = dy/dt`` at the segment start; with the
+eigen-decomposition of ``A3`` this gives a rigorous bound ``|g''(t)| <=
+sum_i |K V|_i |V^-1 v0|_i exp(Re(lambda_i) t)``. On an interval with the exact
+values and slopes of ``g`` at both ends, the two Taylor parabolas under that bound
+give a lower bound of ``g``; if it is positive there is no event in the interval
+(not even a dip between the end points). A step is first checked as a whole
+(one small matrix-vector product and a few scalar operations: the common case);
+only if that fails is it bisected, at precomputed instants of the sample grid
+first and then by ``expm``, until each piece is either clear or holds a crossing
+that the slope bound proves unique, located by safeguarded Newton on the exact
+solution (|dt| < 1e-15 s). Pieces shorter than 1e-13 s that can neither be
+cleared nor shown to cross are treated as clear: a dip hidden in them is less
+than ``max|g''| * 1.25e-27 s^2`` deep.
+
+After an event the function of the reverse transition is exactly zero (th_b on
+the flank, or zero gear torque). Its slope there is zero by the definition of the
+event (rounding noise is clamped), and a third-order Taylor bound at the segment
+start clears the first instants, so there is no chattering. A touch of the flank
+with zero relative speed whose contact would last less than 1e-12 s is not a
+contact (no event is recorded).
 
 Internally the state is ``z = [w_m, w_l, dtheta, th_l, th_b]`` so that the
 event functions never subtract two large angles.
@@ -20,17 +43,20 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import expm
-from scipy.optimize import brentq, minimize_scalar
 
-from .model import backlash_matrix, contact_matrix, gear_torque, input_matrices
+from .model import backlash_matrix, contact_matrix, input_matrices
 from .params import PlantParams
 
 BACKLASH, POSITIVE, NEGATIVE = 0, 1, -1
 MODE_NAMES = {BACKLASH: "backlash", POSITIVE: "positive_contact", NEGATIVE: "negative_contact"}
 
-_GRID = 16            # bracketing sub-intervals per step
-_XTOL = 1e-15         # root tolerance [s], far below the required 1e-12 s
-_MAX_EVENTS = 64      # per step; more means chattering, which the model excludes
+_LEVELS = 4            # the sample is bisected at precomputed instants down to dt / 2**_LEVELS
+_NEWTON_TOL = 1e-15    # [s] last Newton correction of an event time
+_T_MIN = 1e-13         # [s] shortest piece the search splits
+_T_CONTACT_MIN = 1e-12  # [s] a zero-speed touch shorter than this is not a contact
+_MAX_EVENTS = 64       # per 250 us (scaled with dt); more would be chattering
+_SAFETY = 1.0 + 1e-9   # on the derivative bounds (rounding of the modal coefficients)
+_CACHE_SIZE = 16       # step lengths kept precomputed
 
 
 @dataclass(frozen=True)
@@ -43,23 +69,170 @@ class GearEvent:
     relative_speed: float  #: |w_m - w_l| at the event [rad/s]
 
 
-class _ModeGrid:
-    """Precomputed exponentials and event rows of one mode for one step length."""
+# --------------------------------------------------------------------------- bounds
+def _lower_bound(ga: float, da: float, gb: float, db: float, M: float, h: float) -> float:
+    """Lower bound over [0, h] of a function with end values g, slopes d and |g''| <= M.
 
-    def __init__(self, M: np.ndarray, H: np.ndarray, h0: np.ndarray, dt: float):
-        n_ev = H.shape[0]
-        ts = np.linspace(0.0, dt, _GRID + 1)
-        self.ts = ts
-        self.h = dt / _GRID
-        phis = [expm(M * t) for t in ts]
-        self.phi_end = phis[-1][:5, :]
-        M5 = M[:5, :]
-        rows_v = np.vstack([H @ P[:5, :] for P in phis])          # (GRID+1)*n_ev, 7
-        rows_d = np.vstack([H @ M5 @ P for P in phis])
-        # layout: values then derivatives, each (GRID+1, n_ev) when reshaped
-        self.rows = np.vstack([rows_v, rows_d])
-        self.off = np.concatenate([np.tile(h0, _GRID + 1), np.zeros((_GRID + 1) * n_ev)])
-        self.n_ev = n_ev
+    ``g >= max(L1, L2)`` with the Taylor parabolas ``L1`` from the left end and ``L2``
+    from the right end; ``L1 - L2`` is linear, so the minimum of the maximum is at
+    an end or at the crossing of the two parabolas.
+    """
+    half = 0.5 * M * h * h
+    l2_0 = gb - db * h - half
+    l1_h = ga + da * h - half
+    lb = min(ga if ga > l2_0 else l2_0, gb if gb > l1_h else l1_h)
+    den = db - da + M * h
+    if den != 0.0:
+        tau = (ga - gb + db * h + half) / den
+        if 0.0 < tau < h:
+            v = ga + (da - 0.5 * M * tau) * tau
+            if v < lb:
+                lb = v
+    return lb
+
+
+def _slope_upper(da: float, db: float, M: float, h: float) -> float:
+    """Upper bound over [0, h] of g' given its end values and |g''| <= M."""
+    Mh = M * h
+    return min(da + Mh, db + Mh, 0.5 * (da + db + Mh))
+
+
+def _taylor_positive(ga: float, da: float, g2: float, M3: float, h: float) -> bool:
+    """True if ``ga + da t + g2 t^2/2 - M3 t^3/6 > 0`` on (0, h] (a lower bound of g
+    when ``|g'''| <= M3``)."""
+    if ga < 0.0 or (ga == 0.0 and (da < 0.0 or (da == 0.0 and g2 <= 0.0))):
+        return False
+
+    def p(t):
+        return ga + t * (da + t * (0.5 * g2 - M3 * t / 6.0))
+
+    if not p(h) > 0.0:
+        return False
+    if M3 > 0.0:
+        disc = g2 * g2 + 2.0 * M3 * da
+        if disc > 0.0:
+            t_min = (g2 - math.sqrt(disc)) / M3     # the local minimum of p
+            if 0.0 < t_min < h and not p(t_min) > 0.0:
+                return False
+    elif g2 > 0.0:
+        t_min = -da / g2
+        if 0.0 < t_min < h and not p(t_min) > 0.0:
+            return False
+    return True
+
+
+# ----------------------------------------------------------------------- per mode
+class _Mode:
+    """Constants of one mode: augmented matrix, event rows and the modal bound of g''."""
+
+    def __init__(self, code: int, M: np.ndarray, H: np.ndarray, h0: np.ndarray, kinds, flanks):
+        self.code = code
+        self.M = M
+        self.n = n = H.shape[0]
+        self.h0 = [float(v) for v in h0]
+        self.kinds = kinds
+        self.flanks = flanks
+        Hx = np.zeros((n, 7))
+        Hx[:, :5] = H
+        Hd = H @ M[:5, :]                      # g'  = Hd  @ xi
+        Hdd = Hd @ M                           # g'' = Hdd @ xi
+        I5 = np.eye(5, 7)
+        self.Ev = np.vstack([I5, Hx, Hd])      # [z; g - h0; g'] = Ev @ Phi(t) @ xi
+        self.E0 = np.vstack([Hx, Hd, Hdd])     # [g - h0; g'; g''] at the segment start
+        self._modal_bound(H, M)
+
+    def _modal_bound(self, H, M):
+        """Rows P and weights so that |g''(t)| <= sum_i w2_i |P_i xi| exp(re_i t), same for g'''."""
+        Az = M[:5, :5]
+        S = np.array([[1.0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0], [0, 0, 1.0, 0, -1.0]])  # y = S z
+        Sp = np.linalg.pinv(S)
+        A3 = S @ Az @ Sp
+        K5 = H @ Az                          # g'' = K5 dz/dt
+        K3 = K5 @ Sp
+        if not (np.allclose(A3 @ S, S @ Az, rtol=1e-12, atol=1e-9 * np.abs(Az).max())
+                and np.allclose(K3 @ S, K5, rtol=1e-12, atol=1e-9 * np.abs(K5).max())):
+            raise AssertionError("internal: event dynamics do not reduce to [w_m, w_l, dtheta - th_b]")
+        Vrows = S @ M[:5, :]                 # dy/dt = Vrows @ xi
+        lam, V = np.linalg.eig(A3)
+        cond = np.linalg.cond(V)
+        if np.all(np.isfinite(V)) and cond < 1e6:
+            Vi = np.linalg.inv(V)
+            self.P = Vi @ Vrows                                  # modal coefficients of dy/dt
+            self.w2 = np.max(np.abs(K3 @ V), axis=0) * _SAFETY * (1 + 10 * cond * np.finfo(float).eps)
+            self.w3 = self.w2 * np.abs(lam)
+            self.re = lam.real.copy()
+        else:
+            # nearly defective (e.g. critically damped): |K e^{At} v| <= |K D| e^{mu t} |D^-1 v|_1
+            # in balanced coordinates, mu the logarithmic 2-norm of D^-1 A D
+            from scipy.linalg import matrix_balance
+            Ab, (dsc, _) = matrix_balance(A3, permute=False, separate=True)
+            mu = float(np.max(np.linalg.eigvalsh(0.5 * (Ab + Ab.T))))
+            KD = K3 * dsc
+            self.P = (Vrows / dsc[:, None]).astype(complex)
+            self.w2 = np.full(3, np.max(np.linalg.norm(KD, axis=1)) * _SAFETY)
+            self.w3 = np.full(3, np.max(np.linalg.norm(KD @ Ab, axis=1)) * _SAFETY)
+            self.re = np.full(3, mu)
+        self.w2l = self.w2.tolist()
+        self.w3l = self.w3.tolist()
+        self.rel = self.re.tolist()
+        self.PRI = np.vstack([self.P.real, self.P.imag])         # (6, 7)
+
+    def amplitudes(self, xi) -> list:
+        v = (self.PRI @ xi).tolist()
+        return [math.hypot(v[i], v[i + 3]) for i in range(3)]
+
+    def bound(self, amp, w, a: float, b: float) -> float:
+        """Bound of |g''| (w = w2) or |g'''| (w = w3) over the local times [a, b]."""
+        tot = 0.0
+        for i in range(3):
+            r = self.rel[i]
+            tot += w[i] * amp[i] * math.exp(r * (a if r <= 0.0 else b))
+        return tot
+
+
+class _StepData:
+    """Everything precomputed for one step length ``dt``."""
+
+    def __init__(self, modes: dict, dt: float):
+        self.dt = dt
+        self.modes = modes
+        self.fast = {}
+        self.grid = None
+        self.max_events = max(_MAX_EVENTS, int(_MAX_EVENTS * dt / 250e-6))
+        for code, md in modes.items():
+            phi = expm(md.M * dt)
+            growth = np.exp(np.maximum(md.re, 0.0) * dt)
+            # rows: z(dt) (5), g(dt)-h0 (n), g'(dt) (n), g(0)-h0 (n), g'(0) (n), Re P, Im P (3+3)
+            F = np.vstack([md.Ev @ phi, md.E0[:2 * md.n], md.PRI])
+            self.fast[code] = (F, phi, (md.w2 * growth).tolist())
+
+    def build_grid(self):
+        """Exponentials at the dyadic instants k dt / 2**_LEVELS, as evaluation rows."""
+        n_pts = 2 ** _LEVELS
+        self.ts = [self.dt * k / n_pts for k in range(n_pts + 1)]
+        self.grid = {}
+        cache = {}
+        for code, md in self.modes.items():
+            key = id(md.M)
+            if key not in cache:
+                cache[key] = [expm(md.M * t) for t in self.ts]
+            self.grid[code] = [md.Ev @ P for P in cache[key]]
+
+    def split_index(self, a: float, b: float):
+        """Index of the coarsest precomputed instant strictly inside (a, b), or None."""
+        ts = self.ts
+        n_pts = len(ts) - 1
+        step = n_pts // 2
+        while step >= 1:
+            j = (int(a / self.dt * n_pts) // step + 1) * step
+            while j - step >= 0 and ts[j - step] > a:
+                j -= step
+            while j <= n_pts and ts[j] <= a:
+                j += step
+            if j <= n_pts and ts[j] < b:
+                return j
+            step //= 2
+        return None
 
 
 class BacklashPlant:
@@ -78,40 +251,49 @@ class BacklashPlant:
     """
 
     def __init__(self, params: PlantParams | None = None, x0=None):
-        self.params = params if params is not None else PlantParams()
-        p = self.params
+        if params is None:
+            params = PlantParams()
+        if not isinstance(params, PlantParams):
+            raise TypeError(f"params = {params!r}: must be a PlantParams")
+        self.params = p = params
         # z = T x with z = [w_m, w_l, dtheta, th_l, th_b]
         T = np.eye(5)
         T[2, 3] = -1.0
         Ti = np.linalg.inv(T)
         B, f = input_matrices(p)
-        self._M = {}
+        Ms = {}
         for mode, A in ((BACKLASH, backlash_matrix(p)), (POSITIVE, contact_matrix(p))):
             M = np.zeros((7, 7))
             M[:5, :5] = T @ A @ Ti
             M[:5, 5] = (T @ B)[:, 0]
             M[:5, 6] = (T @ f)[:, 0]
-            self._M[mode] = M
-        self._M[NEGATIVE] = self._M[POSITIVE]
+            Ms[mode] = M
         r = p.c / p.b
+        self._r = r
         s_row = np.array([1.0, -1.0, r, 0.0, -r])   # s, conditions (2)-(3)
         e_thb = np.zeros(5)
         e_thb[4] = 1.0
         a = p.alpha
-        # event functions g = H z + h0, positive while the mode holds
-        self._events = {
-            BACKLASH: (np.vstack([-e_thb, e_thb]), np.array([a, a]), ("impact", "impact"), (1, -1)),
-            POSITIVE: (s_row[None, :], np.zeros(1), ("release",), (1,)),
-            NEGATIVE: (-s_row[None, :], np.zeros(1), ("release",), (-1,)),
+        self._modes = {
+            BACKLASH: _Mode(BACKLASH, Ms[BACKLASH], np.vstack([-e_thb, e_thb]), np.array([a, a]),
+                            ("impact", "impact"), (1, -1)),
+            POSITIVE: _Mode(POSITIVE, Ms[POSITIVE], s_row[None, :], np.zeros(1), ("release",), (1,)),
+            NEGATIVE: _Mode(NEGATIVE, Ms[POSITIVE], -s_row[None, :], np.zeros(1), ("release",), (-1,)),
         }
-        self._grids: dict[float, dict[int, _ModeGrid]] = {}
+        self._steps: dict[float, _StepData] = {}
         self._xi = np.zeros(7)
         self.reset(x0)
 
     # ------------------------------------------------------------------ state
     def reset(self, x0=None) -> None:
         """Set the state (default at rest mid-gap), the time to 0 and clear the events."""
-        x = np.zeros(5) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
+        if x0 is None:
+            x = np.zeros(5)
+        else:
+            try:
+                x = np.array(x0, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                raise ValueError(f"x0 = {x0!r}: must be 5 finite numbers [w_m, w_l, th_m, th_l, th_b]") from None
         if x.shape != (5,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x0 = {x0!r}: must be 5 finite numbers [w_m, w_l, th_m, th_l, th_b]")
         a = self.params.alpha
@@ -121,7 +303,11 @@ class BacklashPlant:
         self._z = z
         self.t = 0.0
         self.events: list[GearEvent] = []
+        self._touch = None
         self._mode = self._initial_mode(z)
+
+    def _s(self, z) -> float:
+        return (z[0] - z[1]) + self._r * (z[2] - z[4])
 
     def _initial_mode(self, z) -> int:
         """Conditions (1)-(3); a flank with zero contact torque is contact (condition (2) is strict)."""
@@ -130,8 +316,10 @@ class BacklashPlant:
             return BACKLASH
         flank = POSITIVE if z[4] > 0 else NEGATIVE
         z[4] = flank * a
-        s = float(self._events[POSITIVE][0][0] @ z)
-        return flank if flank * s >= 0.0 else BACKLASH
+        if flank * self._s(z) >= 0.0:
+            return flank
+        self._touch = 0 if flank == POSITIVE else 1   # on the flank, leaving it
+        return BACKLASH
 
     @property
     def state(self) -> np.ndarray:
@@ -155,144 +343,225 @@ class BacklashPlant:
 
     @property
     def gear_torque(self) -> float:
-        """Torque the gear transmits to the load [N m] (zero in backlash)."""
-        return 0.0 if self._mode == BACKLASH else gear_torque(self.params, self.state)
+        """Torque the gear transmits to the load [N m] (zero in backlash), b*s."""
+        return 0.0 if self._mode == BACKLASH else self.params.b * float(self._s(self._z))
 
     # ------------------------------------------------------------------- step
+    def _step_data(self, dt: float) -> _StepData:
+        sd = self._steps.get(dt)
+        if sd is None:
+            if len(self._steps) >= _CACHE_SIZE:
+                self._steps.pop(next(iter(self._steps)))
+            sd = self._steps[dt] = _StepData(self._modes, dt)
+        return sd
+
     def step(self, T_m: float, T_l: float, dt: float) -> np.ndarray:
         """Hold ``T_m`` (motor torque) and ``T_l`` (load torque) over ``dt``; return the new state."""
-        T_m = float(T_m)
-        T_l = float(T_l)
-        dt = float(dt)
-        if not math.isfinite(T_m):
-            raise ValueError(f"T_m = {T_m!r}: must be a finite torque [N m]")
-        if not math.isfinite(T_l):
-            raise ValueError(f"T_l = {T_l!r}: must be a finite torque [N m]")
+        T_m = _as_float("T_m", T_m, "a finite torque [N m]")
+        T_l = _as_float("T_l", T_l, "a finite torque [N m]")
+        dt = _as_float("dt", dt, "a finite time >= 0 s")
+        if not (math.isfinite(T_m) and math.isfinite(T_l)):
+            bad = "T_m" if not math.isfinite(T_m) else "T_l"
+            raise ValueError(f"{bad} = {T_m if bad == 'T_m' else T_l!r}: must be a finite torque [N m]")
         if not (math.isfinite(dt) and dt >= 0.0):
             raise ValueError(f"dt = {dt!r}: must be a finite time >= 0 s")
         if dt == 0.0:
             return self.state
-        grids = self._grids.get(dt)
-        if grids is None:
-            grids = self._grids[dt] = {m: _ModeGrid(self._M[m], *self._events[m][:2], dt)
-                                       for m in (BACKLASH, POSITIVE, NEGATIVE)}
+        sd = self._steps.get(dt)
+        if sd is None:
+            sd = self._step_data(dt)
         xi = self._xi
         xi[:5] = self._z
         xi[5] = T_m
         xi[6] = T_l
-        t_loc = 0.0
-        full = True
-        for _ in range(_MAX_EVENTS):
-            grid = grids[self._mode]
-            if full:
-                hit = self._first_event(grid, xi, dt, None)
-                if hit is None:
-                    self._z = grid.phi_end @ xi
+        if self._touch is None:
+            # fast path: prove the whole step free of events
+            mode = self._mode
+            md = self._modes[mode]
+            F, _, w2 = sd.fast[mode]
+            out = F @ xi
+            v = out.tolist()
+            n = md.n
+            b0 = 5 + 2 * n
+            M2 = 0.0
+            for i in range(3):
+                M2 += w2[i] * math.hypot(v[b0 + 2 * n + i], v[b0 + 2 * n + 3 + i])
+            clear = True
+            for k in range(n):
+                h0 = md.h0[k]
+                gb = v[5 + k] + h0
+                if not (gb > 0.0 and _lower_bound(v[b0 + k] + h0, v[b0 + n + k], gb,
+                                                  v[5 + n + k], M2, dt) > 0.0):
+                    clear = False
                     break
-            else:
-                rem = dt - t_loc
-                if rem <= 0.0:
-                    break
-                phi_rem = expm(self._M[self._mode] * rem)[:5, :]
-                hit = self._first_event(grid, xi, rem, phi_rem)
-                if hit is None:
-                    self._z = phi_rem @ xi
-                    break
-            t_e, k = hit
-            xi[:5] = expm(self._M[self._mode] * t_e)[:5, :] @ xi
-            t_loc += t_e
-            self._apply_event(k, xi, self.t + t_loc)
-            full = False
-        else:
-            raise RuntimeError(f"more than {_MAX_EVENTS} gear events in one step of {dt} s at t = {self.t}")
+            if clear:
+                self._z = out[:5]
+                self.t += dt
+                return np.array([v[0], v[1], v[2] + v[3], v[3], v[4]])
+        self._advance(sd, xi, dt)
         self.t += dt
         return self.state
 
-    def _apply_event(self, k: int, xi: np.ndarray, t_abs: float) -> None:
-        H, h0, kinds, flanks = self._events[self._mode]
-        kind, flank = kinds[k], flanks[k]
-        a = self.params.alpha
-        xi[4] = flank * a
-        self.events.append(GearEvent(t_abs, kind, flank, abs(float(xi[0] - xi[1]))))
-        self._mode = flank if kind == "impact" else BACKLASH
+    # ------------------------------------------------------------- slow path
+    def _advance(self, sd: _StepData, xi: np.ndarray, dt: float) -> None:
+        """Integrate over ``dt`` with event location (``xi`` holds [z; T_m; T_l])."""
+        if sd.grid is None:
+            sd.build_grid()
+        t_loc = 0.0
+        n_ev = 0
+        while True:
+            span = dt - t_loc
+            md = self._modes[self._mode]
+            if t_loc == 0.0:
+                Pend = sd.grid[self._mode][-1]
+            else:
+                Pend = md.Ev @ expm(md.M * span)
+            hit = self._search(md, sd, xi, span, Pend)
+            if hit is None:
+                self._z = (Pend[:5] @ xi) if span > 0.0 else xi[:5].copy()
+                self._touch = None
+                return
+            t_e, k, z_e = hit
+            xi[:5] = z_e
+            t_loc = min(dt, t_loc + t_e)
+            self._apply_event(md, k, xi, self.t + t_loc)
+            n_ev += 1
+            if n_ev > sd.max_events:
+                raise RuntimeError(f"more than {sd.max_events} gear events in one step of {dt} s "
+                                   f"at t = {self.t}: chattering")
+            if t_loc >= dt:
+                self._z = xi[:5].copy()
+                return
+
+    def _apply_event(self, md: _Mode, k: int, xi: np.ndarray, t_abs: float) -> None:
+        kind, flank = md.kinds[k], md.flanks[k]
+        xi[4] = flank * self.params.alpha
+        if kind == "impact":
+            cm = self._modes[flank]
+            g, d = (cm.E0[:2] @ xi).tolist()       # flank*s and its slope in contact
+            if g > 0.0 and not (d < 0.0 and g < -d * _T_CONTACT_MIN):
+                self.events.append(GearEvent(t_abs, kind, flank, abs(float(xi[0] - xi[1]))))
+                self._mode = flank
+                self._touch = None
+            elif g <= 0.0 and d > 0.0:
+                # zero-speed touch pressing on: contact with zero torque, growing
+                self.events.append(GearEvent(t_abs, kind, flank, abs(float(xi[0] - xi[1]))))
+                self._mode = flank
+                self._touch = 0
+            else:
+                # a touch at zero relative speed that leaves at once: not a contact
+                self._touch = k
+        else:
+            self.events.append(GearEvent(t_abs, kind, flank, abs(float(xi[0] - xi[1]))))
+            self._mode = BACKLASH
+            self._touch = 0 if flank == POSITIVE else 1
         self._z = xi[:5].copy()
 
-    def _g(self, M, H, h0, xi, t):
-        """Event functions and their derivatives on the exact solution at local time ``t``."""
-        P = expm(M * t)
-        return H @ P[:5, :] @ xi + h0, H @ M[:5, :] @ P @ xi
+    def _eval(self, md: _Mode, sd: _StepData, xi, t: float, j: int | None):
+        """(z, g, g') at local time ``t`` on the exact solution (``j``: grid index, if any)."""
+        R = sd.grid[md.code][j] if j is not None else md.Ev @ expm(md.M * t)
+        v = (R @ xi).tolist()
+        n = md.n
+        return v[:5], [v[5 + k] + md.h0[k] for k in range(n)], v[5 + n:5 + 2 * n]
 
-    def _first_event(self, grid: _ModeGrid, xi, span, phi_end):
-        """(local time, event index) of the first event in [0, span], or None."""
-        mode = self._mode
-        H, h0 = self._events[mode][:2]
-        n = grid.n_ev
-        vals = grid.rows @ xi + grid.off
-        npts = _GRID + 1
-        g = vals[: npts * n].reshape(npts, n)
-        d = vals[npts * n:].reshape(npts, n)
-        ts = grid.ts
-        if phi_end is not None:
-            # partial step: keep grid instants below span, append span itself
-            j = int(np.searchsorted(ts, span, side="left"))
-            ts = np.append(ts[:j], span)
-            ge = H @ phi_end @ xi + h0
-            de = H @ self._M[mode][:5, :] @ np.append(phi_end @ xi, xi[5:])
-            g = np.vstack([g[:j], ge])
-            d = np.vstack([d[:j], de])
-        if g[1:].min() > 0.0 and not np.any((d[:-1] < 0.0) & (d[1:] > 0.0)):
-            return None
-        M = self._M[mode]
-        best = None
+    def _search(self, md: _Mode, sd: _StepData, xi, span: float, Pend):
+        """(local time, event index, state) of the first event in (0, span], or None."""
+        n = md.n
+        v0 = (md.E0 @ xi).tolist()
+        ga = [v0[k] + md.h0[k] for k in range(n)]
+        da = v0[n:2 * n]
+        g2 = v0[2 * n:3 * n]
+        tk = self._touch
+        if tk is not None:
+            # on the boundary by the event's definition: value and slope are zero, not noise
+            ga[tk] = max(ga[tk], 0.0)
+            da[tk] = max(da[tk], 0.0)
+        z0 = xi[:5].tolist()
+        # an event right at the start (a function at zero and heading out)
         for k in range(n):
-            hit = self._scan(M, H[k:k + 1], h0[k:k + 1], xi, ts, g[:, k], d[:, k])
-            if hit is not None and (best is None or hit < best[0]):
-                best = (hit, k)
-        return best
+            if ga[k] <= 0.0 and (da[k] < 0.0 or (da[k] == 0.0 and g2[k] < 0.0)):
+                return 0.0, k, np.array(z0)
+        amp = md.amplitudes(xi)
+        ve = (Pend @ xi).tolist()
+        end = (ve[:5], [ve[5 + k] + md.h0[k] for k in range(n)], ve[5 + n:5 + 2 * n])
+        ctx = (md, sd, xi, amp, g2)
+        return self._refine(ctx, 0.0, span, (z0, ga, da), end)
 
-    def _scan(self, M, H, h0, xi, ts, g, d):
-        """First root of one event function over the grid ``ts`` (values ``g``, slopes ``d``)."""
-        def f(t):
-            return float(self._g(M, H, h0, xi, t)[0][0])
+    def _refine(self, ctx, a, b, va, vb):
+        md, sd, xi, amp, g2 = ctx
+        h = b - a
+        M2 = md.bound(amp, md.w2l, a, b)
+        M3 = md.bound(amp, md.w3l, a, b) if a == 0.0 else 0.0
+        split = False
+        roots = []
+        for k in range(md.n):
+            ga, da, gb, db = va[1][k], va[2][k], vb[1][k], vb[2][k]
+            if gb < 0.0:
+                if _slope_upper(da, db, M2, h) < 0.0:
+                    roots.append(k)
+                else:
+                    split = True
+            elif not (gb > 0.0 and (_lower_bound(ga, da, gb, db, M2, h) > 0.0
+                                    or (a == 0.0 and _taylor_positive(ga, da, g2[k], M3, h)))):
+                split = True
+        if split and h > _T_MIN:
+            # split at the coarsest precomputed instant inside, else at the middle
+            jm = sd.split_index(a, b)
+            tm = sd.ts[jm] if jm is not None else 0.5 * (a + b)
+            vm = self._eval(md, sd, xi, tm, jm)
+            hit = self._refine(ctx, a, tm, va, vm)
+            if hit is not None:
+                return hit
+            return self._refine(ctx, tm, b, vm, vb)
+        if split:
+            # unresolvable sliver: a crossing counts, a possible dip in it does not
+            roots = [k for k in range(md.n) if vb[1][k] < 0.0]
+        best = None
+        for k in roots:
+            hit = self._root(ctx, k, a, b, va, vb)
+            if best is None or hit[0] < best[0]:
+                best = hit + (k,)
+        if best is None:
+            return None
+        return best[0], best[2], np.array(best[1])
 
-        for j in range(len(ts) - 1):
-            t0, t1 = ts[j], ts[j + 1]
-            g0, g1 = g[j], g[j + 1]
-            if g1 < 0.0:
-                if g0 <= 0.0:
-                    # entered the mode on its boundary and leaving at once: switch now
-                    if j == 0:
-                        return 0.0
-                    continue
-                return brentq(f, t0, t1, xtol=_XTOL, rtol=4 * np.finfo(float).eps)
-            if d[j] < 0.0 < d[j + 1] and g0 > 0.0:
-                h = t1 - t0
-                if _hermite_min(g0, g1, d[j] * h, d[j + 1] * h) < 1e-3 * max(abs(g0), abs(g1)):
-                    res = minimize_scalar(f, bounds=(t0, t1), method="bounded",
-                                          options={"xatol": 1e-13})
-                    if res.fun < 0.0:
-                        return brentq(f, t0, res.x, xtol=_XTOL, rtol=4 * np.finfo(float).eps)
-        return None
+    def _root(self, ctx, k, a, b, va, vb):
+        """Zero of event function k in [a, b] (g(a) >= 0 > g(b), decreasing): (t, z)."""
+        md, sd, xi = ctx[0], ctx[1], ctx[2]
+        ga, gb = va[1][k], vb[1][k]
+        if ga <= 0.0:
+            return a, va[0]
+        lo, hi = a, b
+        t = a + (b - a) * ga / (ga - gb)
+        for _ in range(100):
+            if not lo < t < hi:
+                t = 0.5 * (lo + hi)
+            z, g, d = self._eval(md, sd, xi, t, None)
+            gk, dk = g[k], d[k]
+            if gk == 0.0:
+                return t, z
+            if gk > 0.0:
+                lo = t
+            else:
+                hi = t
+            step = -gk / dk if dk < 0.0 else math.inf
+            t_new = t + step
+            if not lo < t_new < hi:
+                t_new = 0.5 * (lo + hi)
+                if hi - lo <= 2 * _NEWTON_TOL:
+                    break
+            elif abs(step) < _NEWTON_TOL:
+                t = t_new
+                break
+            t = t_new
+        z, g, d = self._eval(md, sd, xi, t, None)
+        return t, z
 
 
-def _hermite_min(p0, p1, m0, m1) -> float:
-    """Minimum over [0, 1] of the cubic Hermite interpolant with end values p and scaled slopes m."""
-    # p(s) = a s^3 + b s^2 + m0 s + p0
-    a = 2 * p0 + m0 - 2 * p1 + m1
-    b = -3 * p0 - 2 * m0 + 3 * p1 - m1
-    lo = min(p0, p1)
-    # p'(s) = 3a s^2 + 2b s + m0
-    A, B, C = 3 * a, 2 * b, m0
-    roots = []
-    if abs(A) < 1e-300:
-        if B != 0:
-            roots.append(-C / B)
-    else:
-        disc = B * B - 4 * A * C
-        if disc >= 0:
-            sq = math.sqrt(disc)
-            roots += [(-B - sq) / (2 * A), (-B + sq) / (2 * A)]
-    for s in roots:
-        if 0.0 < s < 1.0:
-            lo = min(lo, ((a * s + b) * s + m0) * s + p0)
-    return lo
+def _as_float(name: str, value, what: str) -> float:
+    if isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} = {value!r}: must be {what}")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {value!r}: must be {what}") from None
