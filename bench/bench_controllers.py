@@ -1,0 +1,110 @@
+"""Per-step compute time of the controllers on the states of a closed-loop run.
+
+The paper's benchmark (sec. 5, from rest mid-gap, 0.4 s at 4 kHz) is run once with the
+MPC (paper-tuned, DAQP) against the exact plant and its measurements are recorded. Each
+controller variant then replays that measurement sequence, and every ``update`` call
+(switching + QP / explicit law + clipping, i.e. the whole step of the controller core)
+is timed with ``perf_counter_ns``. For the MPC the variants are the solvers ``explicit``,
+``daqp`` and ``osqp``; they agree to 1e-6 N m, so each replays the same states (checked).
+One table, side by side, with ratios to the fastest median.
+
+Layout: one ``bench_<controller>(measurements, repeat)`` function per controller family
+returning table rows; add the PI as ``bench_pi`` in ``BENCHES``.
+
+Run: .venv/bin/python bench/bench_controllers.py [--repeat N] [--config NAME]
+"""
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")      # before numpy (DECISIONS.md)
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from backlash_mpc import SwitchedMPC  # noqa: E402
+from backlash_mpc.benchmark import simulate  # noqa: E402
+from backlash_plant import SAMPLE_PERIOD  # noqa: E402
+
+
+def closed_loop_measurements(config="paper-tuned"):
+    """(k, w_m, w_l, dtheta, w_ref, T_l) at every step of the paper's benchmark, and the torques."""
+    run = simulate(SwitchedMPC(config, solver="daqp"), record_states=True)
+    x = run.x[:-1]
+    meas = np.column_stack([x[:, 0], x[:, 1], x[:, 2] - x[:, 3], run.w_ref, run.T_l])
+    closed_loop_measurements.states = run.states       # (mode code, controller x) per step
+    return meas, run.u
+
+
+def _time_solves(ctrl, states, repeat):
+    """Per-call times [us] of the active controller's solve(x) alone (QP or point location)."""
+    by_code = ctrl._by_code
+    times = []
+    for _ in range(repeat):
+        for code, x in states:
+            s = by_code[code]
+            t0 = time.perf_counter_ns()
+            s.solve(x)
+            times.append(time.perf_counter_ns() - t0)
+    return np.array(times) * 1e-3
+
+
+def _time_updates(ctrl, meas, repeat):
+    """Per-call times [us] of ctrl.update over the measurement sequence, ``repeat`` passes."""
+    times = []
+    tau = SAMPLE_PERIOD
+    u = np.zeros(len(meas))
+    for _ in range(repeat):
+        ctrl.reset(0.0)
+        for k, (w_m, w_l, dth, w_ref, T_l) in enumerate(meas):
+            t0 = time.perf_counter_ns()
+            u[k] = ctrl.update(k * tau, tau, w_m, w_l, dth, w_ref, T_l)
+            times.append(time.perf_counter_ns() - t0)
+    return np.array(times) * 1e-3, u
+
+
+def bench_mpc(meas, u_ref, repeat, mpc_config="paper-tuned", **_):
+    config = mpc_config
+    rows = []
+    for solver in ("explicit", "daqp", "osqp"):
+        ctrl = SwitchedMPC(config, solver=solver)
+        _time_updates(ctrl, meas[:200], 1)                     # warm-up
+        t, u = _time_updates(ctrl, meas, repeat)
+        ts = _time_solves(ctrl, closed_loop_measurements.states, repeat)
+        rows.append({"controller": f"mpc {config}", "variant": solver,
+                     "solve_median": float(np.median(ts)), "solve_p99": float(np.percentile(ts, 99)),
+                     "median": float(np.median(t)), "p99": float(np.percentile(t, 99)),
+                     "max": float(t.max()), "steps": len(t),
+                     "max_du_vs_daqp": float(np.max(np.abs(u - u_ref))),
+                     "fallbacks": ctrl.fallback_count})      # of the last pass
+    return rows
+
+
+BENCHES = {"mpc": bench_mpc}    # the PI's bench_pi(meas, u_ref, repeat, **opts) goes here
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5, help="passes over the run (default 5)")
+    ap.add_argument("--config", default="paper-tuned")
+    args = ap.parse_args(argv)
+    meas, u_ref = closed_loop_measurements(args.config)
+    rows = []
+    for name, fn in BENCHES.items():
+        rows += fn(meas, u_ref, args.repeat, mpc_config=args.config)
+    best = min(r["median"] for r in rows)
+    print(f"per-step compute time on the {len(meas)} states of the paper benchmark "
+          f"(x{args.repeat} passes; OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']})")
+    print("update = the whole controller step; solve = the QP solver / explicit point location alone")
+    print(f"{'controller':<18} {'variant':<9} {'update med':>10} {'p99':>6} {'max':>6} {'x fastest':>9} "
+          f"{'solve med':>9} {'p99':>6}  {'max|du| vs daqp':>15} {'fallbacks':>9}   [us]")
+    for r in rows:
+        print(f"{r['controller']:<18} {r['variant']:<9} {r['median']:>10.1f} {r['p99']:>6.1f} "
+              f"{r['max']:>6.0f} {r['median'] / best:>9.2f} {r.get('solve_median', float('nan')):>9.1f} "
+              f"{r.get('solve_p99', float('nan')):>6.1f}  {r['max_du_vs_daqp']:>15.1e} {r['fallbacks']:>9d}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
