@@ -7,6 +7,8 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 from .params import SAMPLE_PERIOD, PlantParams  # noqa: E402
 from .plant import BacklashPlant, GearEvent  # noqa: E402
+from .steady_state import at_rest, steady_state  # noqa: E402
 from .validation import ConfigError  # noqa: E402
 
-__all__ = ["PlantParams", "BacklashPlant", "GearEvent", "ConfigError", "SAMPLE_PERIOD"]
+__all__ = ["PlantParams", "BacklashPlant", "GearEvent", "ConfigError", "SAMPLE_PERIOD",
+           "steady_state", "at_rest"]
