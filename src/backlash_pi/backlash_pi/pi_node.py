@@ -1,0 +1,74 @@
+"""``pi_node``: the PI baseline (PIController) as a ROS 2 node.
+
+Topics, clocks and the handling of bad input are those of
+:class:`backlash_plant.controller_node.ControllerNode`. Parameters, on top of the common ones:
+``config`` (a named variant: conditional, back_calculation, none, unsaturated) and the gains and
+limits with control_toolbox's names (``p``, ``i``, ``u_clamp_max``, ``u_clamp_min``,
+``antiwindup_strategy``, ``tracking_time_constant``), whose defaults are the scenario's ``pi:``
+section (or the paper's) with ``config`` applied, so that the node builds exactly the controller
+of ``backlash sim`` unless a gain is set explicitly.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+
+from backlash_plant.controller_node import ControllerNode
+from backlash_plant.node_common import NodeConfigError, P, declare_parameters, run_node
+from backlash_plant.validation import ConfigError
+
+from .pi import ANTIWINDUP, PI_CONFIGS, PIController, PIParams, pi_params_for
+
+NODE_NAME = "pi"
+
+
+class PINode(ControllerNode):
+    kind = "pi"
+
+    def __init__(self, context=None, node_name: str = NODE_NAME, **kwargs):
+        super().__init__(node_name, context=context, **kwargs)
+
+    def extra_params(self, scenario):
+        return (P("config", "", "named PI variant applied to the scenario's (or the paper's) gains; "
+                  "empty: as they are", choices=("",) + PI_CONFIGS),)
+
+    def build_controller(self, scenario, values):
+        base = scenario.pi if scenario is not None else PIParams()
+        try:
+            base = pi_params_for(values["config"] or None, base)
+        except ConfigError as exc:
+            raise NodeConfigError(f"parameter 'config': {exc}") from None
+        b = asdict(base)
+        gains = declare_parameters(self, (
+            P("p", float(b["p"]), "proportional gain K_p", unit="N m s/rad", ge=0.0),
+            P("i", float(b["i"]), "integral gain K_i", unit="N m/rad", ge=0.0),
+            P("u_clamp_max", float(b["u_clamp_max"]), "upper torque limit (inf: unsaturated)", unit="N m",
+              allow_inf=True),
+            P("u_clamp_min", float(b["u_clamp_min"]), "lower torque limit (-inf: unsaturated)", unit="N m",
+              allow_inf=True),
+            P("antiwindup_strategy", b["antiwindup_strategy"], "anti-windup", choices=ANTIWINDUP),
+            P("tracking_time_constant", float(b["tracking_time_constant"]),
+              "back_calculation tracking time constant; 0 = p/i", unit="s", ge=0.0),
+        ))
+        self.cfg.update(gains)
+        try:
+            params = PIParams(**gains)
+        except ConfigError as exc:
+            raise NodeConfigError(f"PI parameters: {exc}") from None
+        if params == base and scenario is not None:
+            try:   # exactly the controller backlash sim builds
+                from backlash_tools.sim import make_controller
+                return make_controller(scenario, "pi", values["config"] or None)
+            except ImportError:
+                pass
+        if not (math.isfinite(params.u_clamp_max) and math.isfinite(params.u_clamp_min)):
+            self.get_logger().warning("PI unsaturated (u_clamp = inf): outputs beyond max_torque are clamped")
+        return PIController(params)
+
+
+def main(args=None) -> int:
+    return run_node(lambda ctx: PINode(context=ctx), args, prog="pi_node")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

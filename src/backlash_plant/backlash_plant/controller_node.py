@@ -1,0 +1,316 @@
+"""What ``mpc_node`` and ``pi_node`` have in common: :class:`ControllerNode`.
+
+A thin adapter over a core controller with the interface of docs/INTERFACES.md
+(``reset(u_prev)``, ``update(time, period, w_m, w_l, dtheta, w_ref, T_l)``, ``info``,
+``fallback_count``). Subclasses declare their own parameters and build the core
+(:meth:`ControllerNode.extra_params`, :meth:`ControllerNode.build_controller`).
+
+Subscribes ``/joint_states``, ``/speed_reference``, ``/load_torque`` (and, with
+``wait_for_profile``, ``/profile_horizon``); publishes ``/motor_torque_command`` (stamped with the
+sample it was computed for), ``/controller_state`` per step (mode code, fallback, compute time)
+and ``/diagnostics`` (low rate).
+
+Sim clock: event driven and matched by stamp. When ``/joint_states`` for sample k has arrived
+and the profile values in force at t_k are known (``wait_for_profile``: proven complete by
+``/profile_horizon``; otherwise the latest received with stamp <= t_k) the controller computes
+u_k once and publishes it. A repeated ``/joint_states`` for the sample just computed gets the
+same command again (no second update); older samples are ignored.
+
+Wall clock: a 4 kHz steady timer; each tick computes from the latest ``/joint_states`` and the
+profile values in force at its stamp (zero-order hold), stamps the command with that sample;
+ticks with no new sample since the previous one are counted as stale, late and missed periods
+are counted and reported.
+
+Bad input never becomes torque: a malformed, non-finite or out-of-range message is refused and
+counted; a non-finite core output is not published; an output beyond ``max_torque`` is clamped.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from . import topics as T
+from .node_common import (CLOCK_MODES, PROFILE_HORIZON, NodeConfigError, P, ProfileSync, Samples,
+                          Schedule, TickStats, declare_parameters, diag_array, diag_status,
+                          enable_sim_time, flatten, horizon_qos, load_scenario_param)
+from .params import SAMPLE_PERIOD
+
+COMMON_PARAMS = (
+    P("clock", "sim", "sim: compute when /joint_states of a sample arrives, matched by stamp (lockstep "
+      "with the plant, use_sim_time); wall: own 4 kHz wall timer, zero-order hold", choices=CLOCK_MODES),
+    P("scenario", "", "scenario YAML (path, or name of a file in scenarios/): plant parameters for the "
+      "model, controller settings, initial torque (controller memory) and number of steps"),
+    P("period", SAMPLE_PERIOD, "sampling period tau; must equal the scenario's", unit="s", gt=0.0, le=1.0),
+    P("steps", -1, "samples to compute: -1 = the scenario's duration (unlimited without a scenario), "
+      "0 = unlimited; samples at or beyond are not answered", ge=-1),
+    P("initial_torque", 0.0, "u_{k-1} before the first sample (controller memory) when there is no "
+      "scenario (the scenario's initial torque otherwise)", unit="N m"),
+    P("wait_for_profile", False, "sim clock: compute sample k only once /profile_horizon proves every "
+      "/speed_reference and /load_torque message up to t_k has arrived (deterministic; needs "
+      "profile_node)"),
+    P("default_speed_reference", 0.0, "w_ref before any /speed_reference message", unit="rad/s"),
+    P("default_load_torque", 0.0, "T_l before any /load_torque message", unit="N m"),
+    P("max_speed", 1.0e4, "/joint_states speeds and /speed_reference values with a magnitude above "
+      "this are refused", unit="rad/s", gt=0.0, le=1e9),
+    P("max_load_torque", 100.0, "/load_torque values with |T_l| above this are refused", unit="N m",
+      gt=0.0, le=1e9),
+    P("max_torque", 20.0, "commands are clamped to +-max_torque (the core never exceeds its own "
+      "limits; this guards the actuator)", unit="N m", gt=0.0, le=1e9),
+    P("diagnostics_period", 1.0, "period of the /diagnostics summary (on the node's clock: simulated "
+      "time with the sim clock)", unit="s", gt=0.0, le=3600.0),
+)
+
+
+class ControllerNode(Node):
+    """Base of the controller nodes; subclasses set ``kind`` and implement the two hooks."""
+
+    kind = "controller"
+
+    # ------------------------------------------------------------------ hooks
+    def extra_params(self, scenario) -> tuple:
+        """Parameters of the subclass (defaults may come from ``scenario``, which may be None)."""
+        return ()
+
+    def build_controller(self, scenario, values: dict):
+        """Return the core controller (not yet reset). Raise NodeConfigError for bad values."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ setup
+    def __init__(self, node_name: str, context=None, **kwargs):
+        super().__init__(node_name, context=context, **kwargs)
+        p = declare_parameters(self, COMMON_PARAMS)
+        self.cfg = p
+        self.sim = p["clock"] == "sim"
+        enable_sim_time(self, p["clock"])
+        self.finished = False
+        self.exit_code = 0
+        self.linger = 0.0
+        sc = load_scenario_param(p["scenario"])
+        self.scenario = sc
+        if sc is not None and abs(sc.period - p["period"]) > 1e-15:
+            raise NodeConfigError(f"parameter 'period' = {p['period']!r}: differs from the scenario's "
+                                  f"period {sc.period!r} s")
+        self.period = p["period"]
+        self.period_ns = int(round(self.period * 1e9))
+        extra = declare_parameters(self, self.extra_params(sc))
+        self.cfg.update(extra)
+        ctrl = self.build_controller(sc, extra)
+        u_init = sc.initial_state()[1] if sc is not None else p["initial_torque"]
+        try:
+            ctrl.reset(u_init)
+        except ValueError as exc:
+            raise NodeConfigError(f"initial torque {u_init!r}: {exc}") from None
+        self.ctrl = ctrl
+        self.u_init = u_init
+        steps = p["steps"]
+        self.steps = (sc.n_steps if sc is not None else 0) if steps == -1 else steps
+        self.end_ns = self.steps * self.period_ns if self.steps else None
+        self.max_speed = p["max_speed"]
+        self.max_load = p["max_load_torque"]
+        self.max_torque = p["max_torque"]
+        self.wait_profile = p["wait_for_profile"]
+
+        # state
+        self.ref = Schedule(p["default_speed_reference"])
+        self.load = Schedule(p["default_load_torque"])
+        self.sync = ProfileSync()
+        self.pending = None            # (stamp, w_m, w_l, dtheta) awaiting computation (sim)
+        self.latest = None             # latest sample (wall)
+        self.last_stamp = -1           # stamp of the last computed sample
+        self.n = dict(samples=0, rejected_states=0, rejected_reference=0, rejected_load=0,
+                      stale_states=0, repeated_states=0, beyond_end=0, profile_waits=0,
+                      bad_outputs=0, clamped_outputs=0, stale_ticks=0, errors=0)
+        self.compute = Samples()
+        self.ticks = TickStats(self.period_ns)
+        self._last_tick_stamp = -1
+
+        # topics
+        self.pub_cmd = self.create_publisher(JointState, T.MOTOR_TORQUE_COMMAND, T.qos(T.MOTOR_TORQUE_COMMAND))
+        self.pub_state = self.create_publisher(JointState, T.CONTROLLER_STATE, T.qos(T.CONTROLLER_STATE))
+        self.pub_diag = self.create_publisher(DiagnosticArray, T.DIAGNOSTICS, T.qos(T.DIAGNOSTICS))
+        self.create_subscription(JointState, T.JOINT_STATES, self._on_joint_states, T.qos(T.JOINT_STATES))
+        self.create_subscription(JointState, T.SPEED_REFERENCE, self._on_reference, T.qos(T.SPEED_REFERENCE))
+        self.create_subscription(JointState, T.LOAD_TORQUE, self._on_load, T.qos(T.LOAD_TORQUE))
+        if self.wait_profile:
+            self.create_subscription(JointState, PROFILE_HORIZON, self._on_horizon, horizon_qos())
+        self._m_cmd = T.motor_torque_command(0, 0.0)
+        self._m_state = T.controller_state(0, 0, False, 0.0)
+        self._last_cmd = None
+        self.create_timer(p["diagnostics_period"], self.publish_diagnostics)
+        if not self.sim:
+            self.create_timer(self.period, self._wall_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f"{self.kind}: clock={p['clock']} period={self.period * 1e6:g} us u_init={u_init:g} N m "
+            f"steps={'unlimited' if not self.steps else self.steps} wait_for_profile={self.wait_profile}")
+
+    # ------------------------------------------------------------------ inputs
+    def _on_joint_states(self, msg: JointState) -> None:
+        try:
+            s, w_m, w_l, th_m, th_l = T.parse_joint_states(msg)
+        except T.MessageError as exc:
+            self._reject("rejected_states", f"joint state refused: {exc}")
+            return
+        if abs(w_m) > self.max_speed or abs(w_l) > self.max_speed:
+            self._reject("rejected_states", f"joint state refused: speed (w_m = {w_m!r}, w_l = {w_l!r}) "
+                                            f"beyond max_speed = {self.max_speed:g} rad/s")
+            return
+        if self.sim:
+            if s <= self.last_stamp:
+                if s == self.last_stamp and self._last_cmd is not None:
+                    # the plant resent its sample (discovery): same command again, no second update
+                    self.n["repeated_states"] += 1
+                    self.pub_cmd.publish(self._last_cmd)
+                else:
+                    self.n["stale_states"] += 1
+                return
+            if self.end_ns is not None and s >= self.end_ns:
+                self.n["beyond_end"] += 1
+                return
+            self.pending = (s, w_m, w_l, th_m - th_l)
+            self._try_compute()
+        else:
+            if self.latest is None or s > self.latest[0]:
+                self.latest = (s, w_m, w_l, th_m - th_l)
+
+    def _on_reference(self, msg: JointState) -> None:
+        try:
+            s, v = T.parse_speed_reference(msg)
+        except T.MessageError as exc:
+            self._reject("rejected_reference", f"speed reference refused: {exc}")
+            return
+        if abs(v) > self.max_speed:
+            self._reject("rejected_reference", f"speed reference refused: w_ref = {v!r} rad/s beyond "
+                                               f"max_speed = {self.max_speed:g} rad/s")
+            return
+        self.ref.add(s, v)
+        if len(self.ref) > 64:
+            self.ref.prune(max(self.last_stamp, 0))
+        if self.pending is not None:
+            self._try_compute()
+
+    def _on_load(self, msg: JointState) -> None:
+        try:
+            s, v = T.parse_load_torque(msg)
+        except T.MessageError as exc:
+            self._reject("rejected_load", f"load torque refused: {exc}")
+            return
+        if abs(v) > self.max_load:
+            self._reject("rejected_load", f"load torque refused: T_l = {v!r} N m beyond max_load_torque = "
+                                          f"{self.max_load:g} N m")
+            return
+        self.load.add(s, v)
+        if len(self.load) > 64:
+            self.load.prune(max(self.last_stamp, 0))
+        if self.pending is not None:
+            self._try_compute()
+
+    def _on_horizon(self, msg: JointState) -> None:
+        try:
+            self.sync.on_horizon(msg)
+        except T.MessageError as exc:
+            self._reject("rejected_reference", str(exc))
+            return
+        if self.pending is not None:
+            self._try_compute()
+
+    def _reject(self, counter: str, text: str) -> None:
+        self.n[counter] += 1
+        self.get_logger().warning(text, throttle_duration_sec=1.0)
+
+    # ------------------------------------------------------------------ computing
+    def _try_compute(self) -> None:
+        s = self.pending[0]
+        if self.wait_profile and not self.sync.ready(s, self.ref, self.load):
+            self.n["profile_waits"] += 1
+            return
+        _, w_m, w_l, dtheta = self.pending
+        self.pending = None
+        self._compute(s, w_m, w_l, dtheta)
+
+    def _compute(self, s: int, w_m: float, w_l: float, dtheta: float) -> None:
+        w_ref = self.ref.value_at(s)
+        T_l = self.load.value_at(s)
+        k, rem = divmod(s, self.period_ns)
+        t = k * self.period if rem == 0 else s * 1e-9     # as backlash_tools.sim: t_k = k * period
+        t0 = time.perf_counter()
+        try:
+            u = self.ctrl.update(t, self.period, w_m, w_l, dtheta, w_ref, T_l)
+        except Exception as exc:   # noqa: BLE001 - a core failure must not kill the loop
+            self.n["errors"] += 1
+            self.get_logger().error(f"controller update failed at t = {s * 1e-9:.6f} s: {exc}",
+                                    throttle_duration_sec=1.0)
+            return
+        dt = time.perf_counter() - t0
+        self.last_stamp = s
+        self.compute.add(dt)
+        if not math.isfinite(u):
+            self.n["bad_outputs"] += 1
+            self.get_logger().error(f"controller output {u!r} at t = {s * 1e-9:.6f} s not published",
+                                    throttle_duration_sec=1.0)
+            return
+        if u > self.max_torque or u < -self.max_torque:
+            self.n["clamped_outputs"] += 1
+            u = self.max_torque if u > 0 else -self.max_torque
+        sec, nsec = divmod(s, 1_000_000_000)
+        m = self._m_cmd
+        m.header.stamp.sec = sec
+        m.header.stamp.nanosec = nsec
+        m.effort[0] = u
+        self.pub_cmd.publish(m)
+        self._last_cmd = m
+        info = self.ctrl.info
+        st = self._m_state
+        st.header.stamp.sec = sec
+        st.header.stamp.nanosec = nsec
+        pos = st.position
+        pos[0] = float(info.mode_code)
+        pos[1] = 1.0 if info.fallback else 0.0
+        pos[2] = dt
+        self.pub_state.publish(st)
+        self.n["samples"] += 1
+
+    def _wall_tick(self) -> None:
+        self.ticks.tick(time.monotonic_ns())
+        cur = self.latest
+        if cur is None:
+            return
+        s = cur[0]
+        if self.end_ns is not None and s >= self.end_ns:
+            return
+        if s == self._last_tick_stamp:
+            self.n["stale_ticks"] += 1
+        self._last_tick_stamp = s
+        self._compute(*cur)
+
+    # ------------------------------------------------------------------ reporting
+    def stats(self) -> dict:
+        out = dict(self.n)
+        info = self.ctrl.info
+        out["mode"] = info.mode
+        out["mode_code"] = info.mode_code
+        out["fallback_count"] = getattr(self.ctrl, "fallback_count", 0)
+        out["last_sample"] = self.last_stamp * 1e-9 if self.last_stamp >= 0 else -1.0
+        out.update(flatten("compute_time_", self.compute.summary()))
+        if not self.sim:
+            out.update(flatten("tick_", self.ticks.summary()))
+        return out
+
+    def publish_diagnostics(self) -> None:
+        st = self.stats()
+        bad = st["rejected_states"] + st["rejected_reference"] + st["rejected_load"] + st["bad_outputs"] + st["errors"]
+        level = DiagnosticStatus.WARN if bad else DiagnosticStatus.OK
+        self.pub_diag.publish(diag_array(max(self.last_stamp, 0), [
+            diag_status(f"{self.get_name()}: {self.kind} controller", f"backlash_{self.kind}", st, level,
+                        f"mode {st['mode']}")]))
+
+    def on_stop(self, reason: str = "") -> None:
+        self.publish_diagnostics()
+        st = self.stats()
+        keys = ("samples", "fallback_count", "rejected_states", "repeated_states", "bad_outputs",
+                "compute_time_median", "compute_time_p99", "tick_missed", "tick_late", "stale_ticks")
+        self.get_logger().info("summary: " + ", ".join(f"{k}={st.get(k)}" for k in keys if k in st))

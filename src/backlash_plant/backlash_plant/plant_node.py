@@ -1,0 +1,489 @@
+"""``plant_node``: the simulated drive train (BacklashPlant) as a ROS 2 node.
+
+Publishes ``/joint_states``, ``/gear_state``, ``/gear_events`` (only when events happened),
+``/clock`` (sim clock) and ``/diagnostics``; subscribes ``/motor_torque_command``,
+``/load_torque`` and (``wait_for_profile``) ``/profile_horizon``. Layouts: docs/INTERFACES.md.
+
+Sim clock (default), lockstep: the plant publishes sample k (state x_k stamped t_k, then
+``/clock`` = t_k) and waits for ``/motor_torque_command`` stamped t_k; then it steps once with
+that torque and T_l(t_k) (the latest ``/load_torque`` with stamp <= t_k) held over
+[t_k, t_k+1], and publishes sample k+1. A command for another sample changes nothing.
+Watchdog on simulated time: the plant waits for the command of the current sample at most
+``sim_wait_timeout`` seconds of wall time; then it steps anyway with the last valid command if
+that is at most ``command_timeout`` old (simulated time), else with zero torque, and reports it.
+Before the first valid command it waits forever, resending sample 0 every ``resend_period``
+(the first message can be lost while discovery settles).
+
+Wall clock: a 4 kHz steady timer; at each tick the plant advances to the tick's sample with
+the latest valid command (zero-order hold), or zero torque if that command is more than
+``command_timeout`` older than the interval it would act on; ticks that came too late are
+caught up (``max_catchup``) and counted as missed periods. Round-trip latency (sample
+published -> command for it received) is measured in both modes.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+
+from . import topics as T
+from .node_common import (CLOCK_MODES, PROFILE_HORIZON, NodeConfigError, P, ProfileSync, Samples,
+                          Schedule, TickStats, declare_parameters, diag_array, diag_status, flatten,
+                          horizon_qos, load_scenario_param, run_node)
+from .params import SAMPLE_PERIOD, PlantParams
+from .plant import BacklashPlant
+from .validation import ConfigError
+
+NODE_NAME = "plant"
+
+PARAMS = (
+    P("clock", "sim", "sim: lockstep on simulated time, the plant publishes /clock and steps when the "
+      "command for the current sample arrives; wall: free-running 4 kHz wall timer, zero-order hold",
+      choices=CLOCK_MODES),
+    P("scenario", "", "scenario YAML (path, or name of a file in scenarios/) giving the plant parameters, "
+      "the initial state, the initial torque and the number of steps; empty: Table 1, at rest"),
+    P("plant_params", "", "YAML file of PlantParams fields overriding the scenario's (or Table 1)"),
+    P("x0", None, "initial state [w_m, w_l, th_m, th_l, th_b] (rad/s, rad); unset: the scenario's "
+      "initial state, or at rest mid-gap", kind="double[]"),
+    P("initial_torque", 0.0, "torque reported in the effort of sample 0 when x0 is set or there is "
+      "no scenario (the scenario's initial torque otherwise)", unit="N m"),
+    P("period", SAMPLE_PERIOD, "sampling period tau; must equal the scenario's", unit="s", gt=0.0, le=1.0),
+    P("steps", -1, "steps to run, then stop: -1 = the scenario's duration (unlimited without a "
+      "scenario), 0 = unlimited", ge=-1),
+    P("command_timeout", 2 * SAMPLE_PERIOD, "watchdog: a command older than this (simulated time, "
+      "from its stamp to the start of the interval it would act on) is no longer applied; zero torque "
+      "instead, reported", unit="s", ge=0.0, le=3600.0),
+    P("sim_wait_timeout", 1.0, "sim clock: wall time the plant waits for the command of the current "
+      "sample before stepping without it (watchdog); 0 = wait forever", unit="s", ge=0.0, le=3600.0),
+    P("resend_period", 0.1, "until the first valid command arrives, republish the current sample "
+      "this often (wall time)", unit="s", gt=0.0, le=60.0),
+    P("max_torque", 20.0, "commands with |T_m| above this are refused (never applied)", unit="N m",
+      gt=0.0, le=1e6),
+    P("max_load_torque", 100.0, "/load_torque values with |T_l| above this are refused", unit="N m",
+      gt=0.0, le=1e6),
+    P("wait_for_profile", False, "sim clock: use T_l(t_k) only once /profile_horizon proves every "
+      "/load_torque message up to t_k has arrived (deterministic; needs profile_node)"),
+    P("wait_for_subscribers", 0, "publish sample 0 only once /joint_states has this many matched "
+      "subscriptions (and /motor_torque_command a publisher)", ge=0, le=1000),
+    P("start_delay", 0.0, "extra wall time to wait after the start conditions hold", unit="s",
+      ge=0.0, le=60.0),
+    P("exit_when_done", False, "exit the process once the last step is done"),
+    P("max_catchup", 40, "wall clock: at most this many steps in one late tick; older missed periods "
+      "are dropped from the timeline (counted)", ge=1, le=100000),
+    P("diagnostics_period", 1.0, "period of the /diagnostics summary (simulated time on the sim clock)",
+      unit="s", gt=0.0, le=3600.0),
+)
+
+
+class PlantNode(Node):
+    """The simulated plant; see the module docstring for the protocol."""
+
+    def __init__(self, context=None, node_name: str = NODE_NAME, **kwargs):
+        super().__init__(node_name, context=context, **kwargs)
+        p = declare_parameters(self, PARAMS)
+        self.cfg = p
+        self.sim = p["clock"] == "sim"
+        self.finished = False           # run_node exits when True (exit_when_done)
+        self.done = False               # the last step is done; nothing more is stepped
+        self.exit_code = 0
+        self.linger = 0.3 if p["exit_when_done"] else 0.0
+        sc = load_scenario_param(p["scenario"])
+        params = sc.plant if sc is not None else PlantParams()
+        if p["plant_params"]:
+            try:
+                params = PlantParams.from_dict({**params.to_dict(), **_yaml_fields(p["plant_params"])})
+            except ConfigError as exc:
+                raise NodeConfigError(f"parameter 'plant_params' = {p['plant_params']!r}: {exc}") from None
+        period = p["period"]
+        if sc is not None and abs(sc.period - period) > 1e-15:
+            raise NodeConfigError(f"parameter 'period' = {period!r}: differs from the scenario's period "
+                                  f"{sc.period!r} s")
+        self.period = period
+        self.period_ns = int(round(period * 1e9))
+        if abs(self.period_ns - period * 1e9) > 1e-3:
+            raise NodeConfigError(f"parameter 'period' = {period!r}: must be a whole number of nanoseconds")
+        if p["x0"] is not None:
+            x0 = p["x0"]
+            if len(x0) != 5:
+                raise NodeConfigError(f"parameter 'x0' = {x0!r}: must be 5 numbers [w_m, w_l, th_m, th_l, th_b]")
+            if abs(x0[4]) > params.alpha:
+                raise NodeConfigError(f"parameter 'x0' = {x0!r}: th_b must lie in [-alpha, alpha] = "
+                                      f"[{-params.alpha:g}, {params.alpha:g}] rad")
+            x0, u_init = np.asarray(x0, float), p["initial_torque"]
+        elif sc is not None:
+            x0, u_init = sc.initial_state()
+        else:
+            x0, u_init = np.zeros(5), p["initial_torque"]
+        if abs(u_init) > p["max_torque"]:
+            raise NodeConfigError(f"initial torque {u_init!r} N m exceeds max_torque = {p['max_torque']!r}")
+        steps = p["steps"]
+        if steps == -1:
+            steps = sc.n_steps if sc is not None else 0
+        self.steps = steps
+        self.plant = BacklashPlant(params, x0)
+        self.u_init = float(u_init)
+        self.timeout_ns = int(round(p["command_timeout"] * 1e9))
+        self.max_torque = p["max_torque"]
+        self.max_load = p["max_load_torque"]
+        self.wait_profile = p["wait_for_profile"]
+
+        # ---------------------------------------------------------------- state
+        self.k = 0
+        self.t_ns = 0
+        self.started = False
+        self.cmd = self.u_init          # latest valid command (zero-order hold), stamp below
+        self.cmd_stamp = 0
+        self.cmd_for_k = False          # sim: the command of the current sample has arrived
+        self._eff_m = self.u_init       # effort of the sample being published
+        self._eff_l = 0.0
+        self.got_command = False        # a valid command has ever arrived
+        self.watchdog_active = False
+        self.load = Schedule(0.0)
+        self.sync = ProfileSync()
+        self.events_pending: list = []
+        # counters
+        self.n = dict(steps=0, commands=0, rejected_commands=0, stale_commands=0, future_commands=0,
+                      rejected_load=0, watchdog_trips=0, zero_torque_steps=0, held_steps=0,
+                      late_commands=0, missed_periods=0, dropped_periods=0, resends=0,
+                      profile_waits=0, events=0)
+        self.latency = Samples()
+        self.step_time = Samples()
+        self.ticks = TickStats(self.period_ns)
+        self._pub_wall = {}             # stamp -> monotonic ns of publication (latency)
+        self._wait_since = 0
+        self._last_resend = 0
+        self._start_ok_since = None
+        self._diag_every = max(1, int(round(p["diagnostics_period"] / period)))
+
+        # ---------------------------------------------------------------- topics
+        self.pub_js = self.create_publisher(JointState, T.JOINT_STATES, T.qos(T.JOINT_STATES))
+        self.pub_gear = self.create_publisher(JointState, T.GEAR_STATE, T.qos(T.GEAR_STATE))
+        self.pub_events = self.create_publisher(DiagnosticArray, T.GEAR_EVENTS, T.qos(T.GEAR_EVENTS))
+        self.pub_diag = self.create_publisher(DiagnosticArray, T.DIAGNOSTICS, T.qos(T.DIAGNOSTICS))
+        self.pub_clock = (self.create_publisher(ClockMsg, T.CLOCK, T.qos(T.CLOCK)) if self.sim else None)
+        self.sub_cmd = self.create_subscription(JointState, T.MOTOR_TORQUE_COMMAND, self._on_command,
+                                                T.qos(T.MOTOR_TORQUE_COMMAND))
+        self.create_subscription(JointState, T.LOAD_TORQUE, self._on_load, T.qos(T.LOAD_TORQUE))
+        if self.wait_profile:
+            self.create_subscription(JointState, PROFILE_HORIZON, self._on_horizon, horizon_qos())
+        # preallocated messages (layouts from topics.py), updated in place on the hot path
+        self._m_js = T.joint_states(0, self.plant.state, self.u_init, 0.0)
+        self._m_gear = T.gear_state(0, 0.0, 0.0, 0, 0.0)
+        self._m_clock = T.clock(0)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        # one timer for start-up, resend and the sim watchdog (cheap: <= 100 Hz)
+        tick = min(0.02, p["resend_period"] / 2,
+                   p["sim_wait_timeout"] / 4 if p["sim_wait_timeout"] > 0 else 0.02)
+        self._house_timer = self.create_timer(max(tick, 0.001), self._housekeeping, clock=steady)
+        self._wall_timer = None
+        if not self.sim:
+            self._steady = steady
+        self.get_logger().info(
+            f"clock={p['clock']} period={period * 1e6:g} us steps={'unlimited' if not steps else steps} "
+            f"x0={list(map(float, self.plant.state))} u_init={self.u_init:g} N m "
+            f"command_timeout={p['command_timeout'] * 1e6:g} us")
+
+    # ================================================================ publishing
+    def _publish_sample(self) -> None:
+        """Publish the current sample k (state, gear, events of the last interval, clock)."""
+        ns = self.t_ns
+        sec, nsec = divmod(ns, 1_000_000_000)
+        x = self.plant.state
+        m = self._m_js
+        m.header.stamp.sec = sec
+        m.header.stamp.nanosec = nsec
+        pos, vel = m.position, m.velocity
+        pos[0] = x[2]
+        pos[1] = x[3]
+        vel[0] = x[0]
+        vel[1] = x[1]
+        # effort = torques that acted over the interval ending here (sample 0: u_init, T_l(0))
+        m.effort[0] = self._eff_m
+        m.effort[1] = self._eff_l
+        self._pub_wall[ns] = time.monotonic_ns()
+        self.pub_js.publish(m)
+        g = self._m_gear
+        g.header.stamp.sec = sec
+        g.header.stamp.nanosec = nsec
+        gp = g.position
+        gp[0] = x[2] - x[3]
+        gp[1] = x[4]
+        gp[2] = float(self.plant.mode_code)
+        gp[3] = self.plant.gear_torque
+        self.pub_gear.publish(g)
+        if self.events_pending:
+            self.pub_events.publish(T.gear_events(ns, self.events_pending))
+            self.n["events"] += len(self.events_pending)
+            self.events_pending = []
+        if self.pub_clock is not None:
+            c = self._m_clock
+            c.clock.sec = sec
+            c.clock.nanosec = nsec
+            self.pub_clock.publish(c)
+        if len(self._pub_wall) > 64:
+            for s in [s for s in self._pub_wall if s < ns - 32 * self.period_ns]:
+                del self._pub_wall[s]
+
+    # ================================================================ start-up
+    def _start_conditions(self) -> bool:
+        need = self.cfg["wait_for_subscribers"]
+        if need and (self.pub_js.get_subscription_count() < need or self.sub_cmd.get_publisher_count() < 1):
+            return False
+        if self.wait_profile and not self.sync.ready(0, None, self.load):
+            return False
+        return True
+
+    def _start(self) -> None:
+        self.started = True
+        self._eff_m = self.u_init
+        self._eff_l = self.load.value_at(0)
+        now = time.monotonic_ns()
+        self._wait_since = now
+        self._last_resend = now
+        self.get_logger().info("starting: publishing sample 0")
+        self._publish_sample()
+        if not self.sim:
+            self.ticks.start(now)
+            self._wall_timer = self.create_timer(self.period, self._wall_tick, clock=self._steady)
+
+    def _housekeeping(self) -> None:
+        if self.done:
+            return
+        now = time.monotonic_ns()
+        if not self.started:
+            if self._start_conditions():
+                if self._start_ok_since is None:
+                    self._start_ok_since = now
+                if now - self._start_ok_since >= self.cfg["start_delay"] * 1e9:
+                    self._start()
+            else:
+                self._start_ok_since = None
+            return
+        if not self.sim:
+            return
+        if self.cmd_for_k:
+            # command is here but the profile value is not yet known
+            self._try_step()
+            return
+        waited = now - self._wait_since
+        if not self.got_command:
+            if now - self._last_resend >= self.cfg["resend_period"] * 1e9:
+                self._last_resend = now
+                self.n["resends"] += 1
+                self._publish_sample()
+            return
+        wt = self.cfg["sim_wait_timeout"]
+        if wt > 0 and waited >= wt * 1e9:
+            # watchdog: no command for this sample within sim_wait_timeout of wall time
+            if self.wait_profile and not self.sync.ready(self.t_ns, None, self.load):
+                self.n["profile_waits"] += 1
+                return
+            self._advance(*self._held_torque(), on_time=False)
+
+    # ================================================================ inputs
+    def _on_command(self, msg: JointState) -> None:
+        recv = time.monotonic_ns()
+        try:
+            s, u = T.parse_motor_torque_command(msg)
+        except T.MessageError as exc:
+            self._reject("rejected_commands", f"command refused: {exc}")
+            return
+        if abs(u) > self.max_torque:
+            self._reject("rejected_commands", f"command refused: T_m = {u!r} N m exceeds max_torque = "
+                                              f"{self.max_torque:g} N m")
+            return
+        t_pub = self._pub_wall.pop(s, None)
+        if t_pub is not None:
+            self.latency.add((recv - t_pub) * 1e-9)
+        if not self.started or self.done:
+            self.n["stale_commands"] += 1
+            return
+        if self.sim:
+            if s != self.t_ns or self.cmd_for_k:
+                self.n["stale_commands" if s <= self.t_ns else "future_commands"] += 1
+                return
+            self.n["commands"] += 1
+            self.cmd, self.cmd_stamp, self.cmd_for_k = u, s, True
+            self.got_command = True
+            self._try_step()
+        else:
+            if s < self.cmd_stamp or s > self.t_ns:
+                self.n["stale_commands" if s < self.cmd_stamp else "future_commands"] += 1
+                return
+            self.n["commands"] += 1
+            self.cmd, self.cmd_stamp = u, s
+            self.got_command = True
+
+    def _on_load(self, msg: JointState) -> None:
+        try:
+            s, v = T.parse_load_torque(msg)
+        except T.MessageError as exc:
+            self._reject("rejected_load", f"load torque refused: {exc}")
+            return
+        if abs(v) > self.max_load:
+            self._reject("rejected_load", f"load torque refused: T_l = {v!r} N m exceeds max_load_torque = "
+                                          f"{self.max_load:g} N m")
+            return
+        self.load.add(s, v)
+        if len(self.load) > 64:
+            self.load.prune(self.t_ns)
+        if self.sim and self.cmd_for_k:
+            self._try_step()
+
+    def _on_horizon(self, msg: JointState) -> None:
+        try:
+            self.sync.on_horizon(msg)
+        except T.MessageError as exc:
+            self._reject("rejected_load", str(exc))
+            return
+        if self.sim and self.cmd_for_k:
+            self._try_step()
+
+    def _reject(self, counter: str, text: str) -> None:
+        self.n[counter] += 1
+        self.get_logger().warning(text, throttle_duration_sec=1.0)
+
+    # ================================================================ stepping
+    def _held_torque(self):
+        """(torque, kind) to apply over [t_k, t_k+1] without a command for sample k."""
+        if self.t_ns - self.cmd_stamp <= self.timeout_ns:
+            return self.cmd, "held"
+        return 0.0, "zero"
+
+    def _try_step(self) -> None:
+        """Sim clock: step once if the command and T_l(t_k) for the current sample are here."""
+        if not self.cmd_for_k or self.done:
+            return
+        if self.wait_profile and not self.sync.ready(self.t_ns, None, self.load):
+            self.n["profile_waits"] += 1
+            return
+        self._advance(self.cmd, "command", on_time=True)
+
+    def _advance(self, u: float, kind: str, on_time: bool, publish: bool = True) -> None:
+        """Hold u and T_l(t_k) over [t_k, t_k+1]; move to sample k+1 (published if ``publish``)."""
+        self._watchdog(kind)
+        T_l = self.load.value_at(self.t_ns)
+        t0 = time.perf_counter()
+        n_ev = len(self.plant.events)
+        self.plant.step(u, T_l, self.period)
+        if len(self.plant.events) > n_ev:
+            self.events_pending.extend(self.plant.events[n_ev:])
+        self.step_time.add(time.perf_counter() - t0)
+        if kind == "zero":
+            self.n["zero_torque_steps"] += 1
+        elif kind == "held":
+            self.n["held_steps"] += 1
+        if not on_time and self.got_command:
+            self.n["late_commands"] += 1
+        self.k += 1
+        self.t_ns = self.k * self.period_ns
+        self.cmd_for_k = False
+        self._eff_m = u
+        self._eff_l = T_l
+        self.n["steps"] += 1
+        self._wait_since = time.monotonic_ns()
+        if publish:
+            self._publish_sample()
+        if self.k % self._diag_every == 0:
+            self.publish_diagnostics()
+        if self.steps and self.k >= self.steps:
+            if not publish:
+                self._publish_sample()
+            self._finish()
+
+    def _watchdog(self, kind: str) -> None:
+        if kind == "zero" and not self.watchdog_active and self.got_command:
+            self.watchdog_active = True
+            self.n["watchdog_trips"] += 1
+            age = (self.t_ns - self.cmd_stamp) * 1e-9
+            self.get_logger().warning(
+                f"watchdog: no valid command for {age * 1e6:.0f} us (> command_timeout = "
+                f"{self.timeout_ns * 1e-3:.0f} us) at t = {self.t_ns * 1e-9:.6f} s: applying zero torque")
+            self.publish_diagnostics()
+        elif kind == "command" and self.watchdog_active:
+            self.watchdog_active = False
+            self.get_logger().info(f"watchdog: commands are back at t = {self.t_ns * 1e-9:.6f} s")
+            self.publish_diagnostics()
+
+    def _wall_tick(self) -> None:
+        """Wall clock: advance to the sample of this tick with the held command."""
+        if self.done:
+            return
+        now = time.monotonic_ns()
+        j = self.ticks.tick(now)
+        todo = j - self.k
+        if todo <= 0:
+            return
+        if todo > 1:
+            self.n["missed_periods"] += todo - 1
+        mc = self.cfg["max_catchup"]
+        if todo > mc:
+            dropped = todo - mc
+            self.n["dropped_periods"] += dropped
+            # shift the timeline: those periods never happened for the plant
+            self.ticks.t0 += dropped * self.period_ns
+            self.ticks.last -= dropped
+            todo = mc
+        for i in range(todo):
+            if self.t_ns - self.cmd_stamp <= self.timeout_ns:
+                u, kind = self.cmd, ("command" if self.got_command else "initial")
+            else:
+                u, kind = 0.0, "zero"
+            on_time = self.got_command and self.cmd_stamp == self.t_ns
+            self._advance(u, kind, on_time=on_time, publish=(i == todo - 1))
+            if self.done:
+                return
+
+    def _finish(self) -> None:
+        self.done = True
+        self.finished = bool(self.cfg["exit_when_done"])
+        if self._wall_timer is not None:
+            self._wall_timer.cancel()
+        self.get_logger().info(f"done: {self.k} steps, t = {self.t_ns * 1e-9:.6f} s")
+        self.publish_diagnostics()
+
+    # ================================================================ reporting
+    def stats(self) -> dict:
+        out = dict(self.n)
+        out["sample"] = self.k
+        out["t"] = self.t_ns * 1e-9
+        out["watchdog_active"] = self.watchdog_active
+        out.update(flatten("latency_", self.latency.summary()))
+        out.update(flatten("step_time_", self.step_time.summary()))
+        if not self.sim:
+            out.update(flatten("tick_", self.ticks.summary()))
+        return out
+
+    def publish_diagnostics(self) -> None:
+        st = self.stats()
+        level = DiagnosticStatus.WARN if self.watchdog_active or st["rejected_commands"] else DiagnosticStatus.OK
+        msg = ("watchdog: zero torque (no command)" if self.watchdog_active else
+               "done" if self.done else "running" if self.started else "waiting to start")
+        self.pub_diag.publish(diag_array(self.t_ns, [diag_status(f"{self.get_name()}: plant",
+                                                                 "backlash_plant", st, level, msg)]))
+
+    def on_stop(self, reason: str = "") -> None:
+        self.publish_diagnostics()
+        st = self.stats()
+        keys = ("sample", "steps", "commands", "rejected_commands", "stale_commands", "watchdog_trips",
+                "zero_torque_steps", "late_commands", "missed_periods", "latency_median", "latency_p99")
+        self.get_logger().info("summary: " + ", ".join(f"{k}={st.get(k)}" for k in keys))
+
+
+def _yaml_fields(path: str) -> dict:
+    data = PlantParams.from_yaml(path)
+    return data.to_dict()
+
+
+def main(args=None) -> int:
+    return run_node(lambda ctx: PlantNode(context=ctx), args, prog="plant_node")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,175 @@
+"""``profile_node``: publishes ``/speed_reference`` and ``/load_torque`` from a scenario file.
+
+Both profiles are published *on change*, reliable and transient-local (late joiners get them),
+each message stamped with the sample time from which its value applies: the first value at
+t = 0, then one message at every sample where the value changes (a step: one message; a linear
+ramp: one per sample of the ramp). The values are ``Scenario.reference_samples()`` and
+``load_torque_samples()``, the very floats ``backlash sim`` uses. After the end of the scenario
+the last values hold.
+
+Changes are published *ahead of time*, with their future stamps; receivers keep them in a
+schedule keyed by stamp (``backlash_plant.node_common.Schedule``). After each burst the node
+publishes ``/profile_horizon`` (see ``node_common.PROFILE_HORIZON``): every profile message with
+stamp <= H is out, and which one was last, so that a receiver with ``wait_for_profile`` knows
+for certain when it has the values for a sample, whatever the scheduling.
+
+If each profile has at most ``burst`` messages (all step profiles), everything is published at
+start and the horizon is "forever": no message per step, no /clock subscription. Longer
+schedules (long ramps) are published in a window of ``lookahead`` messages per topic ahead of
+the plant's time, which the node follows on ``/clock`` (sim clock) or estimates from the first
+``/joint_states`` it sees and its wall clock (wall clock).
+"""
+from __future__ import annotations
+
+import bisect
+import time
+
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+
+from backlash_plant import topics as T
+from backlash_plant.node_common import (CLOCK_MODES, FOREVER_NS, PROFILE_HORIZON, NodeConfigError, P,
+                                        declare_parameters, horizon_message, horizon_qos,
+                                        load_scenario_param, run_node)
+from backlash_plant.params import SAMPLE_PERIOD
+
+NODE_NAME = "profile"
+
+PARAMS = (
+    P("clock", "sim", "sim: follow /clock for windowed publishing; wall: follow the plant's time "
+      "estimated from its first /joint_states", choices=CLOCK_MODES),
+    P("scenario", "", "scenario YAML (path, or name of a file in scenarios/); empty: constant "
+      "speed_reference and load_torque below"),
+    P("speed_reference", 0.0, "w_ref held from t = 0 when there is no scenario", unit="rad/s"),
+    P("load_torque", 0.0, "T_l held from t = 0 when there is no scenario", unit="N m"),
+    P("burst", 500, "publish everything at start if each profile has at most this many messages "
+      "(keep below the QoS depth of 1000)", ge=1, le=1000),
+    P("lookahead", 200, "windowed publishing: messages per topic kept published ahead of the "
+      "plant's time", ge=1, le=900),
+)
+
+
+def change_messages(values: np.ndarray, period_ns: int) -> list[tuple[int, float]]:
+    """(stamp_ns, value) at k = 0 and at every k where values[k] != values[k-1]."""
+    v = np.asarray(values, dtype=float)
+    ks = [0] + (np.nonzero(v[1:] != v[:-1])[0] + 1).tolist()
+    return [(int(k) * period_ns, float(v[k])) for k in ks]
+
+
+class ProfileNode(Node):
+    def __init__(self, context=None, node_name: str = NODE_NAME, **kwargs):
+        super().__init__(node_name, context=context, **kwargs)
+        p = declare_parameters(self, PARAMS)
+        self.cfg = p
+        self.finished = False
+        self.exit_code = 0
+        self.linger = 0.0
+        sc = load_scenario_param(p["scenario"])
+        if sc is not None:
+            pns = sc.period_ns
+            self.ref = change_messages(sc.reference_samples(), pns)
+            self.tl = change_messages(sc.load_torque_samples(), pns)
+            self.period_ns = pns
+            label = f"scenario {sc.name}"
+        else:
+            self.ref = [(0, p["speed_reference"])]
+            self.tl = [(0, p["load_torque"])]
+            self.period_ns = int(round(SAMPLE_PERIOD * 1e9))
+            label = "constant"
+        for name, sched in (("speed_reference", self.ref), ("load_torque", self.tl)):
+            for _, v in sched:
+                if not np.isfinite(v):
+                    raise NodeConfigError(f"{name}: value {v!r} is not finite")
+        self.n_pub = {"ref": 0, "tl": 0}
+        self.horizon = -1
+        self.pub_ref = self.create_publisher(JointState, T.SPEED_REFERENCE, T.qos(T.SPEED_REFERENCE))
+        self.pub_tl = self.create_publisher(JointState, T.LOAD_TORQUE, T.qos(T.LOAD_TORQUE))
+        self.pub_h = self.create_publisher(JointState, PROFILE_HORIZON, horizon_qos())
+        self.windowed = max(len(self.ref), len(self.tl)) > p["burst"]
+        self._sub = None
+        self._t_est = None
+        self._next_wake = -1
+        if not self.windowed:
+            self._publish_until(None)
+        else:
+            self._publish_until(0)
+            if p["clock"] == "sim":
+                self._sub = self.create_subscription(ClockMsg, T.CLOCK, self._on_clock, T.qos(T.CLOCK))
+            else:
+                self._sub = self.create_subscription(JointState, T.JOINT_STATES, self._on_first_state,
+                                                     T.qos(T.JOINT_STATES))
+                self.create_timer(0.02, self._wall_window, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f"{label}: {len(self.ref)} speed-reference and {len(self.tl)} load-torque changes"
+            f"{', windowed (lookahead ' + str(p['lookahead']) + ')' if self.windowed else ', all published'}")
+
+    # ------------------------------------------------------------------ publishing
+    def _publish_until(self, t_ns) -> None:
+        """Publish, per topic, everything (t_ns None) or up to ``lookahead`` messages past t_ns."""
+        look = self.cfg["lookahead"]
+        h = FOREVER_NS
+        last = []
+        for key, sched, pub, build in (("ref", self.ref, self.pub_ref, T.speed_reference),
+                                       ("tl", self.tl, self.pub_tl, T.load_torque)):
+            if t_ns is None:
+                target = len(sched)
+            else:
+                due = bisect.bisect_right(sched, (t_ns, float("inf")))
+                target = min(len(sched), due + look)
+            i = self.n_pub[key]
+            while i < target:
+                s, v = sched[i]
+                pub.publish(build(s, v))
+                i += 1
+            self.n_pub[key] = i
+            if i < len(sched):
+                h = min(h, sched[i][0] - 1)
+            last.append(sched[i - 1][0] if i > 0 else -1)
+        if h != self.horizon:
+            self.horizon = h
+            self.pub_h.publish(horizon_message(h, last[0], last[1]))
+        # next time the window must move: when the plant reaches the stamp of a message that
+        # is `look/2` before the end of a window
+        wakes = []
+        for key, sched in (("ref", self.ref), ("tl", self.tl)):
+            i = self.n_pub[key]
+            if i < len(sched):
+                wakes.append(sched[max(0, i - look // 2)][0])
+        self._next_wake = min(wakes) if wakes else None
+        if self._next_wake is None and self._sub is not None:
+            self.destroy_subscription(self._sub)
+            self._sub = None
+
+    def _on_clock(self, msg: ClockMsg) -> None:
+        t = T.stamp_ns(msg.clock)
+        if self._next_wake is not None and t >= self._next_wake:
+            self._publish_until(t)
+
+    def _on_first_state(self, msg: JointState) -> None:
+        if self._t_est is None:
+            self._t_est = (T.stamp_ns(msg.header.stamp), time.monotonic_ns())
+            self.destroy_subscription(self._sub)
+            self._sub = None
+
+    def _wall_window(self) -> None:
+        if self._t_est is None or self._next_wake is None:
+            return
+        s0, w0 = self._t_est
+        t = s0 + (time.monotonic_ns() - w0)
+        if t >= self._next_wake:
+            self._publish_until(t)
+
+    def on_stop(self, reason: str = "") -> None:
+        self.get_logger().info(f"published {self.n_pub['ref']}/{len(self.ref)} speed-reference and "
+                               f"{self.n_pub['tl']}/{len(self.tl)} load-torque messages")
+
+
+def main(args=None) -> int:
+    return run_node(lambda ctx: ProfileNode(context=ctx), args, prog="profile_node")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
