@@ -2,6 +2,19 @@
 
 w_ref = -100 rad/s from k = 0, +100 from k = 300; T_l = -9 N m from k = 800; 0.4 s;
 start at rest mid-gap. Gear metrics from the exact event log (benchmark.gear_metrics).
+
+Measured (DAQP; OSQP and explicit identical to < 1e-7 N m):
+
+================  =======  =========  ========  ==========  ==========  ========  =========
+config            impacts  max speed  rebounds  re-engage   final |e|   load dip  fallbacks
+================  =======  =========  ========  ==========  ==========  ========  =========
+paper-tuned       5        0.467      0         1 (0.466)   2e-12       12.3      34
+paper-literal     2        6.25       1 (1.03)  0           174         206       117
+tuned-hysteresis  4        0.465      0         2 (0.035)   2e-12       0.84      43
+================  =======  =========  ========  ==========  ==========  ========  =========
+
+(speeds and errors in rad/s). Fallbacks are backlash steps with |w_l| slightly above
+100 rad/s, where the hard row |w_l(k+1)| <= 100 cannot hold (DECISIONS.md).
 """
 import numpy as np
 import pytest

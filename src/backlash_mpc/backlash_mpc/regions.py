@@ -140,7 +140,7 @@ def format_report(r: dict) -> str:
         v = c["validation"]
 
         def cell(key):
-            return f"{v[key]['max_abs_diff']:.1e}" if key in v else "-"
+            return f"{v[key]['max_abs_diff']:.1e}" if key in v and v[key]["states"] else "-"
         gaps = sum(x["explicit_gaps"] for x in v.values())
         lines.append(f"{name:<4} {c['paper_regions']:>5} {c['regions']:>7} {c['laws']:>4} "
                      f"{c['regions_in_mode_domain']:>8} {c['laws_in_mode_domain']:>9}  "
@@ -148,7 +148,8 @@ def format_report(r: dict) -> str:
     lines += ["", "counted as " + r["how_counted"] + ".",
               "max|diff|: largest |Delta u explicit - Delta u online (DAQP)| [N m] over the sampled "
               "states (fallback states included: both use the same fallback); gaps: states where "
-              "the online hard QP was feasible but no stored region contained the state.",
+              "the online hard QP was feasible but no stored region contained the state; "
+              "'-': no state of that set (e.g. a controller the closed loop never used).",
               f"validation {'PASSED' if r['ok'] else 'FAILED'}: worst {r['max_abs_diff']:.2e} N m "
               f"(tolerance {r['tolerance']:g})"]
     return "\n".join(lines)

@@ -5,9 +5,11 @@ problem (12)-(16) at parameter x, and whether the hard QP was infeasible.
 
 * ``daqp``: dual active-set solver DAQP (PyPI ``daqp``), one workspace per controller
   set up at configure; per step only the linear term and the bounds are updated.
-* ``osqp``: OSQP set up once (sparse H and G fixed), warm-started, per step only
-  ``q`` and ``u`` updated; tight tolerances and polishing so that it agrees with the
-  active-set solution to 1e-6 N m.
+* ``osqp``: OSQP set up once (sparse H and G fixed, decision whitened by the Cholesky
+  factor of H), warm-started, per step only ``q`` and ``u`` updated; eps 1e-10 so that
+  it agrees with the active-set solution to 1e-6 N m (measured: <= 5e-8 N m).
+  Polishing is off: it is not needed at this tolerance and OSQP prints a line on
+  stdout whenever it finds nothing to polish.
 
 Fallback (``SoftFallback``), shared by every solver including the explicit law,
 used whenever the hard QP is infeasible:
