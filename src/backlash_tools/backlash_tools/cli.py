@@ -50,10 +50,12 @@ def main(argv=None) -> int:
         print(f"backlash: error: unknown command {cmd!r}\n\n{usage()}", file=sys.stderr)
         return 2
     module = importlib.import_module(COMMANDS[cmd][0])
+    from backlash_plant.topics import MessageError
     from backlash_plant.validation import ConfigError
+    from backlash_tools.bag import BagError
     try:
         rc = module.main(rest)
-    except ConfigError as exc:
+    except (ConfigError, BagError, MessageError) as exc:
         print(f"backlash {cmd}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -73,7 +73,7 @@ def write_sim_bag(res, out) -> Path:
     with BagWriter(out) as w:
         for topic in (T.CLOCK, T.JOINT_STATES, T.GEAR_STATE, T.GEAR_EVENTS, T.MOTOR_TORQUE_COMMAND,
                       T.SPEED_REFERENCE, T.LOAD_TORQUE, T.CONTROLLER_STATE):
-            w.add_topic(topic, T.TYPES[topic])
+            w.add_topic(topic, T.TYPES[topic], qos=T.qos(topic))
         for topic, msg, t in sim_messages(res):
             w.write_msg(topic, msg, t)
     return Path(out)
@@ -95,9 +95,9 @@ def read_trace(path, label: str | None = None, progress=None) -> Trace:
     tl_sched: list[tuple[int, float]] = []
     events: list[dict] = []
     reader = BagReader(path)
-    for topic, _log, msg in reader.messages(topics=[T.JOINT_STATES, T.GEAR_STATE, T.GEAR_EVENTS,
-                                                    T.MOTOR_TORQUE_COMMAND, T.SPEED_REFERENCE,
-                                                    T.LOAD_TORQUE, T.CONTROLLER_STATE]):
+    wanted = [t for t in (T.JOINT_STATES, T.GEAR_STATE, T.GEAR_EVENTS, T.MOTOR_TORQUE_COMMAND,
+                          T.SPEED_REFERENCE, T.LOAD_TORQUE, T.CONTROLLER_STATE) if t in reader.topics]
+    for topic, _log, msg in reader.messages(topics=wanted):
         if topic == T.JOINT_STATES:
             s, w_m, w_l, th_m, th_l = T.parse_joint_states(msg)
             js[s] = (w_m, w_l, th_m - th_l)
@@ -150,7 +150,10 @@ def gear_samples(path):
     """(stamps_ns, dtheta, th_b, mode, gear_torque) arrays of ``/gear_state`` (for plots)."""
     from .bag import BagReader
     rows = []
-    for _topic, _log, msg in BagReader(path).messages(topics=[T.GEAR_STATE]):
+    reader = BagReader(path)
+    if T.GEAR_STATE not in reader.topics:
+        return None
+    for _topic, _log, msg in reader.messages(topics=[T.GEAR_STATE]):
         rows.append((T.stamp_ns(msg.header.stamp),) + tuple(msg.position))
     if not rows:
         return None
