@@ -1,0 +1,308 @@
+"""Recorder node: the stack's topics (or any) into a rosbag2-compatible MCAP bag (backlash_tools.bag).
+
+Run::
+
+    recorder_node [-o BAG] [TOPIC ...] [--ros-args -p output:=BAG -p topics:="['/joint_states']"
+                                                   -p use_sim_time:=true -p log_time:=stamp]
+
+Parameters
+    ``output`` (string)      bag folder to create; it must not exist or be empty (checked before
+                             anything is subscribed). Default ``rosbag2_YYYY_MM_DD-HH_MM_SS``.
+    ``topics`` (string[])    topics to record; default all of the stack's (backlash_plant.topics).
+                             Topics of other types are subscribed once a publisher shows their type.
+    ``log_time`` (string)    ``stamp`` (default) or ``receive``, see below.
+    ``use_sim_time`` (bool)  follow /clock for receive times.
+
+Log time. With ``log_time:=stamp`` the MCAP log time of a message whose first field is a
+``std_msgs/Header`` or a ``builtin_interfaces/Time`` (every topic of the stack, /clock included)
+is that stamp: the sample time. It is deterministic, identical to what ``backlash sim`` writes for
+the same run, and independent of delivery delays and of the order in which messages arrive. Other
+messages, and all messages with ``log_time:=receive``, get the node clock at reception, which is the
+simulated time in ``use_sim_time`` runs. The MCAP publish time is the wall-clock time of reception.
+
+QoS. Reliable, keep-last 1000 (100 for /clock), transient-local for /speed_reference and
+/load_torque (topics.qos), so latched profiles published before the recorder started are recorded.
+If a publisher turns out to offer an incompatible QoS (best effort, or volatile on a latched topic)
+the subscription is recreated to match all publishers, as rosbag2 does. The offered QoS profiles
+stored per topic are the publishers' (read from the graph at the first message).
+
+Subscriptions are raw (serialized): messages are written as received, never deserialized. The node
+spins on an EventsExecutor with a timeout in a loop (see ROS2-NOTES: EventsExecutor spin without a
+timeout is broken here). SIGINT and SIGTERM stop the loop and close a complete bag; the counts per
+topic are printed at the end. After SIGKILL the bag is truncated: see backlash_tools.bag on
+recovering it (everything older than about a second before the kill is readable).
+Exit codes: 0 ok, 1 recording failed (e.g. disk full), 2 bad arguments / output not writable.
+"""
+from __future__ import annotations
+
+import argparse
+import signal
+import struct
+import sys
+import time
+from datetime import datetime
+from typing import Dict, List, Optional
+
+import rclpy
+from rclpy.exceptions import NameValidationException, ParameterException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from backlash_plant import topics as T
+from backlash_tools.bag import BagError, BagWriter, normalize_type, qos_to_dict, stamp_offset
+
+#: the stack's topics, recorded by default
+DEFAULT_TOPICS = [T.JOINT_STATES, T.GEAR_STATE, T.GEAR_EVENTS, T.MOTOR_TORQUE_COMMAND,
+                  T.SPEED_REFERENCE, T.LOAD_TORQUE, T.CONTROLLER_STATE, T.DIAGNOSTICS, T.CLOCK]
+GRAPH_POLL_PERIOD = 0.5  # s of wall time between graph checks (new types, QoS compatibility)
+
+
+def default_output() -> str:
+    return datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
+
+
+def _default_qos(topic: str) -> QoSProfile:
+    if topic in T.TYPES:
+        return T.qos(topic)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+class RecorderNode(Node):
+    """Records ``topics`` into the bag ``output`` (parameters, see the module doc).
+
+    In-process use: ``RecorderNode(context=ctx, parameter_overrides=[...])``, add it to an
+    executor, spin, call :meth:`poll` from time to time (graph checks, periodic flush) and
+    :meth:`close` at the end (returns the counts per topic). ``writer`` may be given instead of
+    the ``output`` parameter.
+    """
+
+    def __init__(self, node_name: str = "backlash_recorder", *, writer: Optional[BagWriter] = None,
+                 **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.declare_parameter("output", "")
+        self.declare_parameter("topics", list(DEFAULT_TOPICS))
+        self.declare_parameter("log_time", "stamp")
+        log_time = self.get_parameter("log_time").value
+        if log_time not in ("stamp", "receive"):
+            raise BagError(f"parameter log_time = {log_time!r}: expected 'stamp' or 'receive'")
+        self._use_stamp = log_time == "stamp"
+        wanted = [str(t) for t in self.get_parameter("topics").value or []]
+        if not wanted:
+            raise BagError("parameter topics is empty: nothing to record")
+        bad = [t for t in wanted if not t.startswith("/")]
+        if bad:
+            raise BagError(f"parameter topics: {bad} are not absolute topic names (start with '/')")
+        self.topics: List[str] = list(dict.fromkeys(wanted))
+        if writer is None:
+            output = self.get_parameter("output").value or default_output()
+            writer = BagWriter(output)  # refuses an unwritable / non-empty folder: before anything
+        self.writer = writer
+        self.error: Optional[str] = None
+        self.stop_requested = False
+        self.counts: Dict[str, int] = {t: 0 for t in self.topics}
+        self._types: Dict[str, str] = {}
+        self._subs: Dict[str, object] = {}
+        self._sub_qos: Dict[str, QoSProfile] = {}
+        self._registered: set = set()
+        self._last_poll = 0.0
+        for topic in self.topics:
+            if topic in T.TYPES:
+                self._subscribe(topic, T.TYPES[topic], _default_qos(topic))
+        self.poll(force=True)
+        self.get_logger().info(f"recording {len(self.topics)} topics into {self.writer.path}")
+
+    # ------------------------------------------------------------ subscribing
+    def _subscribe(self, topic: str, type_name: str, qos: QoSProfile) -> None:
+        from backlash_tools.bag import message_class
+        type_name = normalize_type(type_name)
+        cls = message_class(type_name)
+        old = self._subs.pop(topic, None)
+        if old is not None:
+            self.destroy_subscription(old)
+        self._types[topic] = type_name
+        self._sub_qos[topic] = qos
+        self._subs[topic] = self.create_subscription(
+            cls, topic, self._callback(topic, stamp_offset(type_name)), qos, raw=True)
+
+    def _callback(self, topic: str, offset: Optional[int]):
+        write = self.writer.write
+        unpack = struct.unpack_from
+        counts = self.counts
+        registered = self._registered
+        now_wall = time.time_ns
+        clock = self.get_clock()
+        use_stamp = self._use_stamp and offset is not None
+
+        def on_message(data: bytes) -> None:
+            if self.error is not None:
+                return
+            log_time = -1
+            if use_stamp and len(data) >= 12:
+                sec, nsec = unpack("<iI" if data[1] else ">iI", data, offset)
+                log_time = sec * 1_000_000_000 + nsec
+            if log_time < 0:
+                log_time = clock.now().nanoseconds
+            try:
+                if topic not in registered:
+                    self._register(topic)
+                write(topic, data, log_time, now_wall())
+            except BagError as exc:
+                self.error = str(exc)
+                self.stop_requested = True
+                self.get_logger().error(self.error)
+                return
+            counts[topic] += 1
+
+        return on_message
+
+    def _register(self, topic: str) -> None:
+        """Add the bag channel, with the publishers' offered QoS profiles, at the first message."""
+        profiles = []
+        fallback = qos_to_dict(_default_qos(topic))
+        try:
+            infos = self.get_publishers_info_by_topic(topic)
+        except Exception:  # noqa: BLE001 - graph queries may fail during shutdown
+            infos = []
+        for info in infos:
+            d = qos_to_dict(info.qos_profile)
+            if d["history"] in ("unknown", "system_default") or d["depth"] == 0:
+                d["history"], d["depth"] = fallback["history"], fallback["depth"]
+            profiles.append(d)
+        self.writer.add_topic(topic, self._types[topic], profiles or [fallback])
+        self._registered.add(topic)
+
+    # ----------------------------------------------------------------- graph
+    def poll(self, force: bool = False) -> None:
+        """Flush the bag if due; every 0.5 s (wall) subscribe newly typed topics and adapt QoS
+        to incompatible publishers. Call it from the spin loop."""
+        if self.error is None:
+            try:
+                self.writer.maybe_flush()
+            except BagError as exc:
+                self.error = str(exc)
+                self.stop_requested = True
+                self.get_logger().error(self.error)
+                return
+        now = time.monotonic()
+        if not force and now - self._last_poll < GRAPH_POLL_PERIOD:
+            return
+        self._last_poll = now
+        pending = [t for t in self.topics if t not in self._subs]
+        if pending:
+            types = dict(self.get_topic_names_and_types())
+            for topic in pending:
+                if topic in types and types[topic]:
+                    if len(types[topic]) > 1:
+                        self.get_logger().warning(
+                            f"{topic} has several types {types[topic]}: recording {types[topic][0]}")
+                    self._subscribe(topic, types[topic][0], _default_qos(topic))
+        for topic, qos in list(self._sub_qos.items()):
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+            latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                          for i in infos)
+            want_rel = ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT
+            want_dur = qos.durability if latched else DurabilityPolicy.VOLATILE
+            if want_rel != qos.reliability or want_dur != qos.durability:
+                new = QoSProfile(history=qos.history, depth=qos.depth, reliability=want_rel,
+                                 durability=want_dur)
+                self.get_logger().warning(
+                    f"{topic}: publishers offer {want_rel.name.lower()}/{want_dur.name.lower()}; "
+                    f"resubscribing to match them")
+                self._subscribe(topic, self._types[topic], new)
+
+    # ----------------------------------------------------------------- close
+    def close(self) -> Dict[str, int]:
+        """Close the bag (complete MCAP and metadata.yaml); returns messages per topic."""
+        for sub in list(self._subs.values()):
+            try:
+                self.destroy_subscription(sub)
+            except Exception:  # noqa: BLE001 - context may already be shut down
+                pass
+        self._subs.clear()
+        self.writer.close()
+        return dict(self.counts)
+
+    def report(self) -> str:
+        width = max(len(t) for t in self.counts)
+        lines = [f"recorded {sum(self.counts.values())} messages into {self.writer.path}:"]
+        for topic, n in self.counts.items():
+            lines.append(f"  {topic:<{width}}  {n:>9}")
+        return "\n".join(lines)
+
+
+def _parse_args(argv: List[str]):
+    p = argparse.ArgumentParser(
+        prog="recorder_node", description="Record topics into a rosbag2-compatible MCAP bag. "
+        "ROS parameters (after --ros-args): output, topics, log_time, use_sim_time.")
+    p.add_argument("-o", "--output", help="bag folder to create (overrides the output parameter)")
+    p.add_argument("topics", nargs="*", help="topics to record (overrides the topics parameter; "
+                   "default: the stack's topics)")
+    return p.parse_args(argv)
+
+
+def main(args=None) -> int:
+    from rclpy.experimental import EventsExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.signals import SignalHandlerOptions
+    from rclpy.utilities import remove_ros_args
+
+    argv = list(sys.argv if args is None else args)
+    opts = _parse_args(remove_ros_args(argv)[1:])
+    overrides = []
+    if opts.output:
+        overrides.append(Parameter("output", Parameter.Type.STRING, opts.output))
+    if opts.topics:
+        overrides.append(Parameter("topics", Parameter.Type.STRING_ARRAY, list(opts.topics)))
+
+    stop = {"signal": None}
+
+    def on_signal(signum, _frame):
+        stop["signal"] = signum
+
+    context = rclpy.Context()
+    rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    node = None
+    executor = None
+    rc = 0
+    try:
+        try:
+            node = RecorderNode(context=context, parameter_overrides=overrides)
+        except (BagError, ParameterException, NameValidationException) as exc:
+            print(f"recorder_node: error: {exc}", file=sys.stderr)
+            return 2
+        print(f"recording {', '.join(node.topics)} into {node.writer.path}", flush=True)
+        executor = EventsExecutor(context=context)
+        executor.add_node(node)
+        never = rclpy.Future()
+        while stop["signal"] is None and not node.stop_requested and context.ok():
+            executor.spin_until_future_complete(never, timeout_sec=0.1)
+            node.poll()
+        if node.error is not None:
+            rc = 1
+    finally:
+        if node is not None:
+            try:
+                node.close()
+            except BagError as exc:
+                print(f"recorder_node: error: {exc}", file=sys.stderr)
+                rc = 1
+            print(node.report(), flush=True)
+            if node.error is not None:
+                print(f"recorder_node: error: {node.error}", file=sys.stderr)
+            node.destroy_node()
+        if executor is not None:
+            executor.shutdown()
+        if context.ok():
+            rclpy.shutdown(context=context)
+        for s, h in old.items():
+            signal.signal(s, h)
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""RecorderNode in-process: no loss at a high rate, latched topics, sim time, bad output."""
+from __future__ import annotations
+
+import time
+
+import pytest
+from rclpy.parameter import Parameter
+
+from backlash_plant import topics as T
+from backlash_tools.bag import BagError, BagReader
+from backlash_tools.recorder_node import RecorderNode
+from test_bag_support import events_executor, plain, ros_context, spin_for, spin_until
+
+
+def _params(**kw):
+    out = []
+    for k, v in kw.items():
+        if isinstance(v, list):
+            out.append(Parameter(k, Parameter.Type.STRING_ARRAY, v))
+        elif isinstance(v, bool):
+            out.append(Parameter(k, Parameter.Type.BOOL, v))
+        else:
+            out.append(Parameter(k, Parameter.Type.STRING, str(v)))
+    return out
+
+
+def test_high_rate_no_loss_and_latched(tmp_path):
+    """8000 /joint_states in bursts of 250 (each burst = 62.5 ms of 4 kHz data, sent at once),
+    plus /gear_events and a latched /speed_reference published before the recorder started."""
+    from rosbags.highlevel import AnyReader
+    out = tmp_path / "rec"
+    n_total, burst = 8000, 250
+    with ros_context() as ctx:
+        ex = events_executor(ctx)
+        pub_node = __import__("rclpy").create_node("test_publisher", context=ctx)
+        from sensor_msgs.msg import JointState
+        from diagnostic_msgs.msg import DiagnosticArray
+        js = pub_node.create_publisher(JointState, T.JOINT_STATES, T.qos(T.JOINT_STATES))
+        ev = pub_node.create_publisher(DiagnosticArray, T.GEAR_EVENTS, T.qos(T.GEAR_EVENTS))
+        ref = pub_node.create_publisher(JointState, T.SPEED_REFERENCE, T.qos(T.SPEED_REFERENCE))
+        ref.publish(T.speed_reference(0, 100.0))  # before the recorder exists: latched
+        rec = RecorderNode(context=ctx, parameter_overrides=_params(
+            output=out, topics=[T.JOINT_STATES, T.GEAR_EVENTS, T.SPEED_REFERENCE]))
+        try:
+            ex.add_node(pub_node)
+            ex.add_node(rec)
+            assert spin_until(ex, lambda: js.get_subscription_count() > 0 and
+                              ev.get_subscription_count() > 0, 10.0), "recorder not discovered"
+            assert spin_until(ex, lambda: rec.counts[T.SPEED_REFERENCE] == 1, 5.0)
+            sent = 0
+            t0 = time.monotonic()
+            while sent < n_total:
+                for _ in range(burst):
+                    js.publish(T.joint_states(sent * 250_000, [sent, 0, 0, 0, 0], 0.0, 0.0))
+                    sent += 1
+                ev.publish(T.gear_events(sent * 250_000, []))
+                assert spin_until(ex, lambda: rec.counts[T.JOINT_STATES] >= sent, 10.0), \
+                    f"recorder stuck at {rec.counts[T.JOINT_STATES]} of {sent}"
+                rec.poll()
+            elapsed = time.monotonic() - t0
+            spin_until(ex, lambda: rec.counts[T.GEAR_EVENTS] >= n_total // burst, 5.0)
+        finally:
+            counts = rec.close()
+            rec.destroy_node()
+            pub_node.destroy_node()
+            ex.shutdown()
+    assert counts == {T.JOINT_STATES: n_total, T.GEAR_EVENTS: n_total // burst,
+                      T.SPEED_REFERENCE: 1}
+    assert elapsed < 30
+    with BagReader(out) as r:
+        assert not r.truncated
+        stamps = [t for _, t, _ in r.messages(topics=[T.JOINT_STATES])]
+        assert stamps == [k * 250_000 for k in range(n_total)]  # no gap, log time = stamp
+        ref_msgs = list(r.messages(topics=[T.SPEED_REFERENCE]))
+        assert [plain(m)["velocity"] for _, _, m in ref_msgs] == [[100.0]]
+        assert r.topics[T.SPEED_REFERENCE].qos[0]["durability"] == "transient_local"
+        assert r.topics[T.JOINT_STATES].qos[0]["reliability"] == "reliable"
+        assert r.topics[T.JOINT_STATES].qos[0]["depth"] == 1000
+    with AnyReader([out]) as ar:  # independent reader, every message decodes
+        decoded = [ar.deserialize(raw, c.msgtype) for c, _, raw in ar.messages()]
+    assert len(decoded) == sum(counts.values())
+    assert [d.velocity[0] for d in decoded if d.__msgtype__ == "sensor_msgs/msg/JointState"
+            and len(d.position) == 2] == [float(k) for k in range(n_total)]
+
+
+def test_sim_time_receive_time_for_unstamped_and_discovered_type(tmp_path):
+    """/chatter (std_msgs/String: no stamp, not a stack topic, type found in the graph) is logged
+    at the node clock, which follows /clock with use_sim_time; /clock itself at its stamp."""
+    import rclpy
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import String
+    out = tmp_path / "sim"
+    with ros_context() as ctx:
+        ex = events_executor(ctx)
+        pub_node = rclpy.create_node("test_sim_publisher", context=ctx)
+        clock_pub = pub_node.create_publisher(Clock, T.CLOCK, T.qos(T.CLOCK))
+        chatter = pub_node.create_publisher(String, "/chatter", 10)
+        rec = RecorderNode(context=ctx, parameter_overrides=_params(
+            output=out, topics=[T.CLOCK, "/chatter"], use_sim_time=True))
+        try:
+            ex.add_node(pub_node)
+            ex.add_node(rec)
+            assert spin_until(ex, lambda: (rec.poll() or True) and "/chatter" in rec._subs
+                              and chatter.get_subscription_count() > 0
+                              and clock_pub.get_subscription_count() >= 2, 10.0)
+            for sim_s in (5, 6):
+                clock_pub.publish(T.clock(sim_s * 1_000_000_000))
+                assert spin_until(ex, lambda: rec.get_clock().now().nanoseconds ==
+                                  sim_s * 1_000_000_000, 5.0)
+                chatter.publish(String(data=f"at {sim_s}"))
+                n = sim_s - 4
+                assert spin_until(ex, lambda: rec.counts["/chatter"] == n, 5.0)
+        finally:
+            rec.close()
+            rec.destroy_node()
+            pub_node.destroy_node()
+            ex.shutdown()
+    with BagReader(out) as r:
+        assert r.topics["/chatter"].type == "std_msgs/msg/String"
+        assert [(t, m.data) for _, t, m in r.messages(topics=["/chatter"])] == \
+            [(5_000_000_000, "at 5"), (6_000_000_000, "at 6")]
+        assert [t for _, t, _ in r.messages(topics=[T.CLOCK])] == [5_000_000_000, 6_000_000_000]
+
+
+def test_bad_output_refused_before_subscribing(tmp_path):
+    (tmp_path / "used").mkdir()
+    (tmp_path / "used" / "metadata.yaml").write_text("x")
+    with ros_context() as ctx:
+        for output, words in ((tmp_path / "used", "not empty"),
+                              ("/proc/backlash_recorder_bag", "cannot create")):
+            with pytest.raises(BagError, match=words):
+                RecorderNode(context=ctx, parameter_overrides=_params(output=output))
+        with pytest.raises(BagError, match="log_time"):
+            RecorderNode(context=ctx, parameter_overrides=_params(
+                output=tmp_path / "x", log_time="bogus"))
+    assert not (tmp_path / "x").exists()
