@@ -17,13 +17,14 @@ export MKL_NUM_THREADS := 1
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: help setup test demo bench build clean
+.PHONY: help setup test demo bench build results clean
 
 help:
 	@echo "make demo   set up .venv and run the paper's benchmark (MPC and PI), recorded and analysed under runs/"
 	@echo "make test   set up .venv and run the whole test suite"
 	@echo "make bench  run the benchmarks (tables on stdout; figures in docs/BENCHMARKS.md)"
 	@echo "make build  colcon build --symlink-install into install/ (ros2 run layout)"
+	@echo "make results  regenerate docs/RESULTS.md and its figures from fresh runs"
 
 setup: $(STAMP)
 
@@ -51,6 +52,9 @@ bench: setup
 build: setup
 	$(VENV)/bin/colcon --log-base build/colcon-log build --symlink-install --base-paths src \
 	  --build-base build --install-base install
+
+results: setup
+	$(PY) -m backlash_tools.report --out docs
 
 clean:
 	rm -rf build install log runs
