@@ -11,5 +11,5 @@ _worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
 _index = int(_worker[2:]) if _worker.startswith("gw") and _worker[2:].isdigit() else 0
 # One domain per run and worker; a caller may pin the base (BACKLASH_TEST_DOMAIN_BASE).
 _run = os.environ.get("PYTEST_XDIST_TESTRUNUID", str(os.getpid()))
-_base = int(os.environ.get("BACKLASH_TEST_DOMAIN_BASE", str(10 + (sum(map(ord, _run)) % 20) * 4)))
+_base = int(os.environ.get("BACKLASH_TEST_DOMAIN_BASE", str(100 + (sum(map(ord, _run)) % 24) * 4)))
 os.environ["ROS_DOMAIN_ID"] = str(_base + _index)
