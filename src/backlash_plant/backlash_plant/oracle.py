@@ -174,3 +174,46 @@ class IvpPlant:
                 raise RuntimeError(f"more than {self.max_events_per_step} gear events in one step at t = {self.t}")
         self.t += dt
         return self.state
+
+
+# ------------------------------------------------------- reference torque sequences
+# Open-loop input sequences on which two correct integrators must agree (DECISIONS:
+# smooth or piecewise-held torques, not white noise). Each returns (T_m, T_l) arrays.
+def square_torques(n: int = 1600, amplitude: float = 2.0, half_period: int = 100):
+    """+-amplitude square wave on the motor, no load: a bounce train after each reversal."""
+    k = np.arange(n)
+    return np.where((k // half_period) % 2 == 0, amplitude, -amplitude), np.zeros(n)
+
+
+def smooth_torques(n: int = 1600, dt: float = 250e-6):
+    """Sinusoidal motor and load torques, held per sample."""
+    t = np.arange(n) * dt
+    return (3.0 * np.sin(2 * np.pi * 20 * t) + 0.5 * np.sin(2 * np.pi * 130 * t),
+            -0.5 * np.sin(2 * np.pi * 7 * t))
+
+
+def pi_recorded_torques(n: int = 1600, dt: float = 250e-6, params: PlantParams | None = None):
+    """The benchmark scenario under a clipped PI, recorded in closed loop on ``BacklashPlant``.
+
+    w_ref = -100 rad/s, +100 from k = 300; T_l = -9 N m from k = 800; PI with Kp = 2.5,
+    Ki = 75, clipped at +-10 N m, conditional-integration anti-windup (DECISIONS, PI
+    baseline); from rest mid-gap. Returns (T_m, T_l) to replay open loop.
+    """
+    from .plant import BacklashPlant
+
+    plant = BacklashPlant(params)
+    Kp, Ki, u_max = 2.5, 75.0, 10.0
+    integ = 0.0
+    T_m, T_l = np.empty(n), np.empty(n)
+    for k in range(n):
+        w_l = plant.state[1]
+        w_ref = -100.0 if k < 300 else 100.0
+        tl = -9.0 if k >= 800 else 0.0
+        e = w_ref - w_l
+        u = Kp * e + Ki * integ
+        u_c = min(u_max, max(-u_max, u))
+        if u == u_c or e * u < 0.0:
+            integ += e * dt
+        T_m[k], T_l[k] = u_c, tl
+        plant.step(u_c, tl, dt)
+    return T_m, T_l

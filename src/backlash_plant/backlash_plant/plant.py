@@ -139,7 +139,17 @@ class _Mode:
         I5 = np.eye(5, 7)
         self.Ev = np.vstack([I5, Hx, Hd])      # [z; g - h0; g'] = Ev @ Phi(t) @ xi
         self.E0 = np.vstack([Hx, Hd, Hdd])     # [g - h0; g'; g''] at the segment start
+        # rows of M that are exactly zero (held inputs; th_b in contact) stay exact in exp(M t)
+        self._const_rows = [i for i in range(7) if not np.any(M[i])]
         self._modal_bound(H, M)
+
+    def phi(self, t: float) -> np.ndarray:
+        """exp(M t), with the rows of constant states set exactly."""
+        E = expm(self.M * t)
+        for i in self._const_rows:
+            E[i] = 0.0
+            E[i, i] = 1.0
+        return E
 
     def _modal_bound(self, H, M):
         """Rows P and weights so that |g''(t)| <= sum_i w2_i |P_i xi| exp(re_i t), same for g'''."""
@@ -200,7 +210,7 @@ class _StepData:
         self.grid = None
         self.max_events = max(_MAX_EVENTS, int(_MAX_EVENTS * dt / 250e-6))
         for code, md in modes.items():
-            phi = expm(md.M * dt)
+            phi = md.phi(dt)
             growth = np.exp(np.maximum(md.re, 0.0) * dt)
             # rows: z(dt) (5), g(dt)-h0 (n), g'(dt) (n), g(0)-h0 (n), g'(0) (n), Re P, Im P (3+3)
             F = np.vstack([md.Ev @ phi, md.E0[:2 * md.n], md.PRI])
@@ -211,12 +221,8 @@ class _StepData:
         n_pts = 2 ** _LEVELS
         self.ts = [self.dt * k / n_pts for k in range(n_pts + 1)]
         self.grid = {}
-        cache = {}
         for code, md in self.modes.items():
-            key = id(md.M)
-            if key not in cache:
-                cache[key] = [expm(md.M * t) for t in self.ts]
-            self.grid[code] = [md.Ev @ P for P in cache[key]]
+            self.grid[code] = [md.Ev @ md.phi(t) for t in self.ts]
 
     def split_index(self, a: float, b: float):
         """Index of the coarsest precomputed instant strictly inside (a, b), or None."""
@@ -415,7 +421,7 @@ class BacklashPlant:
             if t_loc == 0.0:
                 Pend = sd.grid[self._mode][-1]
             else:
-                Pend = md.Ev @ expm(md.M * span)
+                Pend = md.Ev @ md.phi(span)
             hit = self._search(md, sd, xi, span, Pend)
             if hit is None:
                 self._z = (Pend[:5] @ xi) if span > 0.0 else xi[:5].copy()
@@ -459,7 +465,7 @@ class BacklashPlant:
 
     def _eval(self, md: _Mode, sd: _StepData, xi, t: float, j: int | None):
         """(z, g, g') at local time ``t`` on the exact solution (``j``: grid index, if any)."""
-        R = sd.grid[md.code][j] if j is not None else md.Ev @ expm(md.M * t)
+        R = sd.grid[md.code][j] if j is not None else md.Ev @ md.phi(t)
         v = (R @ xi).tolist()
         n = md.n
         return v[:5], [v[5 + k] + md.h0[k] for k in range(n)], v[5 + n:5 + 2 * n]
