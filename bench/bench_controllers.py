@@ -81,7 +81,21 @@ def bench_mpc(meas, u_ref, repeat, mpc_config="paper-tuned", **_):
     return rows
 
 
-BENCHES = {"mpc": bench_mpc}    # the PI's bench_pi(meas, u_ref, repeat, **opts) goes here
+def bench_pi(meas, u_ref, repeat, **_):
+    """The PI baseline on the same measurement sequence (its torques differ: not compared)."""
+    from backlash_pi import PIController, pi_params_for
+    rows = []
+    for variant in ("conditional", "back_calculation"):
+        ctrl = PIController(pi_params_for(variant))
+        _time_updates(ctrl, meas[:200], 1)
+        t, _u = _time_updates(ctrl, meas, repeat)
+        rows.append({"controller": "pi", "variant": variant[:9], "median": float(np.median(t)),
+                     "p99": float(np.percentile(t, 99)), "max": float(t.max()), "steps": len(t),
+                     "max_du_vs_daqp": float("nan"), "fallbacks": 0})
+    return rows
+
+
+BENCHES = {"mpc": bench_mpc, "pi": bench_pi}
 
 
 def main(argv=None):
