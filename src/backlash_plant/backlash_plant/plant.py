@@ -57,6 +57,7 @@ _T_CONTACT_MIN = 1e-12  # [s] a zero-speed touch shorter than this is not a cont
 _MAX_EVENTS = 64       # per 250 us (scaled with dt); more would be chattering
 _SAFETY = 1.0 + 1e-9   # on the derivative bounds (rounding of the modal coefficients)
 _CACHE_SIZE = 16       # step lengths kept precomputed
+_COND_MAX = 1e6        # above this condition number of the eigenvectors, use the norm bound
 
 
 @dataclass(frozen=True)
@@ -165,7 +166,7 @@ class _Mode:
         Vrows = S @ M[:5, :]                 # dy/dt = Vrows @ xi
         lam, V = np.linalg.eig(A3)
         cond = np.linalg.cond(V)
-        if np.all(np.isfinite(V)) and cond < 1e6:
+        if np.all(np.isfinite(V)) and cond < _COND_MAX:
             Vi = np.linalg.inv(V)
             self.P = Vi @ Vrows                                  # modal coefficients of dy/dt
             self.w2 = np.max(np.abs(K3 @ V), axis=0) * _SAFETY * (1 + 10 * cond * np.finfo(float).eps)
@@ -565,7 +566,7 @@ class BacklashPlant:
 
 
 def _as_float(name: str, value, what: str) -> float:
-    if isinstance(value, (bool, np.bool_)):
+    if isinstance(value, (bool, np.bool_, str, bytes)):
         raise ValueError(f"{name} = {value!r}: must be {what}")
     try:
         return float(value)
