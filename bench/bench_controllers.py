@@ -1,7 +1,8 @@
 """Per-step compute time of the controllers on the states of a closed-loop run.
 
-The paper's benchmark (sec. 5, from rest mid-gap, 0.4 s at 4 kHz) is run once with the
-MPC (paper-tuned, DAQP) against the exact plant and its measurements are recorded. Each
+The paper's benchmark (scenarios/paper_fig3.yaml: sec. 5, from rest mid-gap, 0.4 s at
+4 kHz) is run once by the offline simulator with the MPC (paper-tuned, DAQP) and its
+measurements are recorded. Each
 controller variant then replays that measurement sequence, and every ``update`` call
 (switching + QP / explicit law + clipping, i.e. the whole step of the controller core)
 is timed with ``perf_counter_ns``. For the MPC the variants are the solvers ``explicit``,
@@ -23,18 +24,25 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from pathlib import Path  # noqa: E402
+
 from backlash_mpc import SwitchedMPC  # noqa: E402
-from backlash_mpc.benchmark import simulate  # noqa: E402
+from backlash_mpc.regions import StateRecorder  # noqa: E402
 from backlash_plant import SAMPLE_PERIOD  # noqa: E402
+from backlash_tools.scenario import load_scenario  # noqa: E402
+from backlash_tools.sim import simulate  # noqa: E402
+
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper_fig3.yaml"
 
 
 def closed_loop_measurements(config="paper-tuned"):
-    """(k, w_m, w_l, dtheta, w_ref, T_l) at every step of the paper's benchmark, and the torques."""
-    run = simulate(SwitchedMPC(config, solver="daqp"), record_states=True)
+    """(w_m, w_l, dtheta, w_ref, T_l) at every step of the paper's benchmark, and the torques."""
+    rec = StateRecorder(SwitchedMPC(config, solver="daqp"))
+    run = simulate(load_scenario(SCENARIO), "mpc", ctrl=rec)
     x = run.x[:-1]
-    meas = np.column_stack([x[:, 0], x[:, 1], x[:, 2] - x[:, 3], run.w_ref, run.T_l])
-    closed_loop_measurements.states = run.states       # (mode code, controller x) per step
-    return meas, run.u
+    meas = np.column_stack([x[:, 0], x[:, 1], x[:, 2] - x[:, 3], run.w_ref[:-1], run.T_l[:-1]])
+    closed_loop_measurements.states = rec.states       # (mode code, controller x) per step
+    return meas, run.T_m
 
 
 def _time_solves(ctrl, states, repeat):

@@ -106,13 +106,17 @@ def test_point_location_is_consistent(tuned):
 
 
 def test_regions_report(cache, capsys):
-    rep = regions_report("paper-tuned", samples=300, cache_dir=cache, quiet=True)
+    from backlash_tools.regionscli import paper_closed_loop
+    rep = regions_report("paper-tuned", samples=300, cache_dir=cache, quiet=True,
+                         closed_loop=paper_closed_loop)
     assert rep["ok"] and rep["max_abs_diff"] <= 1e-6
     assert set(rep["controllers"]) == set(CONTROLLERS)
     for c in rep["controllers"].values():
         assert set(c["validation"]) == {"box", "operating", "closed_loop"}
         assert c["paper_regions"] in (9, 15) and "regions" in c and "laws" in c
         assert all(v["explicit_gaps"] == 0 for v in c["validation"].values())
+    # the closed loop visits both contact and both backlash controllers
+    assert sum(c["validation"]["closed_loop"]["states"] for c in rep["controllers"].values()) == 2 * 1600
     assert "critical regions" in rep["how_counted"]
 
 

@@ -7,8 +7,9 @@ polytopes), and the largest |Delta u_explicit - Delta u_online| [N m] on
 * ``box``: states drawn uniformly in the state box |x| <= x_max,
 * ``operating``: states drawn where the controller actually runs (its dtheta side of
   Fig. 2, shaft twist of a transmitted torque, speeds near each other),
-* ``closed_loop``: every step of the paper's benchmark (sec. 5) run with the online
-  solver, each state evaluated by the explicit law of the controller that was active.
+* ``closed_loop``: every step of closed-loop runs (``backlash regions``: both paper
+  scenarios, via backlash_tools.sim) with the online solver, each state evaluated by the
+  explicit law of the controller that was active.
 
 The online reference is DAQP; both use the same soft fallback where the hard QP is
 infeasible, so the comparison covers those states too. The check passes if every
@@ -61,6 +62,32 @@ def sample_operating(design, n, rng, p: PlantParams):
     return np.column_stack([w_m, w_l, dth, u, T_l])
 
 
+class StateRecorder:
+    """Controller-interface wrapper of a SwitchedMPC that keeps (mode code, QP parameter x)
+    of every step, so those exact states can be replayed into another solver."""
+
+    def __init__(self, ctrl):
+        self.ctrl = ctrl
+        self.states: list[tuple[int, np.ndarray]] = []
+
+    def reset(self, u_prev: float = 0.0) -> None:
+        self.ctrl.reset(u_prev)
+
+    @property
+    def info(self):
+        return self.ctrl.info
+
+    @property
+    def fallback_count(self) -> int:
+        return self.ctrl.fallback_count
+
+    def update(self, *args) -> float:
+        u = self.ctrl.update(*args)
+        code = self.ctrl.info.mode_code
+        self.states.append((code, (self.ctrl._xc if code in (1, -1) else self.ctrl._xb).copy()))
+        return u
+
+
 def _compare(expl, onl, X):
     diffs, gaps, fb_mismatch, infeasible = [], 0, 0, 0
     for x in X:
@@ -76,13 +103,15 @@ def _compare(expl, onl, X):
 
 def regions_report(config_name: str = DEFAULT_CONFIG, json: bool = False, *, samples: int = 4000,
                    seed: int = 0, plant_params: PlantParams | None = None,
-                   tau: float = SAMPLE_PERIOD, cache_dir=None, closed_loop: bool = True,
+                   tau: float = SAMPLE_PERIOD, cache_dir=None, closed_loop=None,
                    file=None, quiet: bool = False) -> dict:
     """Region counts and explicit-vs-online validation of ``config_name``; prints and returns it.
 
     ``json=True`` prints one JSON object, else a table; ``quiet=True`` prints nothing.
+    ``closed_loop``: a function that runs a given controller in closed loop (e.g. the
+    paper's scenarios through backlash_tools.sim); every state the online controller
+    met is then also evaluated by the explicit law. None skips that set.
     """
-    from .benchmark import simulate
     from .controller import SwitchedMPC
     from .solvers import DaqpSolver
 
@@ -108,12 +137,12 @@ def regions_report(config_name: str = DEFAULT_CONFIG, json: bool = False, *, sam
             entry["validation"]["operating"] = _compare(ctrl.solvers[name], online[name],
                                                         sample_operating(d, samples, rng, p))
         report["controllers"][name] = entry
-    if closed_loop:
-        ref = SwitchedMPC(cfg, p, tau, solver="daqp")
-        run = simulate(ref, tau=tau, plant_params=p, record_states=True)
+    if closed_loop is not None:
+        rec = StateRecorder(SwitchedMPC(cfg, p, tau, solver="daqp"))
+        closed_loop(rec)
         by_code = {CONTROLLERS[n][0]: n for n in CONTROLLERS}
         per = {n: [] for n in CONTROLLERS}
-        for code, x in run.states:
+        for code, x in rec.states:
             per[by_code[code]].append(x)
         for name, X in per.items():
             report["controllers"][name]["validation"]["closed_loop"] = _compare(
@@ -155,8 +184,10 @@ def format_report(r: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-    """``backlash regions [--config NAME] [--json]``; exit 1 if the validation fails."""
+def main(argv=None, closed_loop=None) -> int:
+    """``backlash regions [--config NAME] [--json]``; exit 1 if the validation fails.
+
+    ``closed_loop`` as in regions_report (the ``backlash`` CLI passes the paper scenarios)."""
     ap = argparse.ArgumentParser(prog="backlash regions",
                                  description="explicit MPC region counts and validation")
     ap.add_argument("--config", default=DEFAULT_CONFIG,
@@ -170,7 +201,7 @@ def main(argv=None) -> int:
     if args.samples < 0:
         ap.error("--samples must be >= 0")
     rep = regions_report(args.config, json=args.json, samples=args.samples, seed=args.seed,
-                         cache_dir=args.cache_dir)
+                         cache_dir=args.cache_dir, closed_loop=closed_loop)
     return 0 if rep["ok"] else 1
 
 

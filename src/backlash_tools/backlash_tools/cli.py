@@ -29,7 +29,7 @@ COMMANDS = {
     "analyze": ("backlash_tools.analysis", "metrics table of one or more recorded runs"),
     "export": ("backlash_tools.export", "write one CSV per topic of a bag"),
     "plot": ("backlash_tools.plot", "draw the paper's Fig. 3 for one or more runs"),
-    "regions": ("backlash_mpc.regions", "explicit MPC region counts and validation"),
+    "regions": ("backlash_tools.regionscli", "explicit MPC region counts and validation"),
     "demo": ("backlash_tools.demo", "the paper's benchmark through the ROS nodes, MPC and PI"),
 }
 

@@ -60,7 +60,10 @@ def main(argv=None) -> int:
                   labels=["paper-tuned", "tuned-hysteresis", "paper-literal"],
                   title=f"{name}: the MPC configurations")
     from backlash_mpc.regions import regions_report
-    regions = {c: regions_report(c, quiet=True) for c in ("paper-tuned", "paper-literal")}
+
+    from .regionscli import paper_closed_loop
+    regions = {c: regions_report(c, quiet=True, closed_loop=paper_closed_loop)
+               for c in ("paper-tuned", "paper-literal")}
     (out / "RESULTS.md").write_text(_page(results, regions))
     print(f"wrote {out / 'RESULTS.md'} and figures")
     return 0
