@@ -79,9 +79,14 @@ def test_bad_arguments(kw, match):
         steady_state(P, **kw)
 
 
-def test_zero_torque_picks_positive_flank():
+def test_zero_torque_picks_positive_flank_and_rests_there():
     x0, T_m = steady_state(P, 0.0, 0.0)
     assert x0[4] == P.alpha and T_m == 0.0
+    plant = BacklashPlant(P, x0)
+    assert plant.mode == "positive_contact" and plant.gear_torque == 0.0
+    for _ in range(40):
+        x = plant.step(0.0, 0.0, DT)
+    assert np.array_equal(x, x0) and plant.events == [] and plant.mode == "positive_contact"
 
 
 def test_at_rest_is_mid_gap_and_stays():

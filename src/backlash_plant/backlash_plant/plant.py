@@ -397,8 +397,9 @@ class BacklashPlant:
             for k in range(n):
                 h0 = md.h0[k]
                 gb = v[5 + k] + h0
-                if not (gb > 0.0 and _lower_bound(v[b0 + k] + h0, v[b0 + n + k], gb,
-                                                  v[5 + n + k], M2, dt) > 0.0):
+                ga = v[b0 + k] + h0
+                if not ((gb > 0.0 and _lower_bound(ga, v[b0 + n + k], gb, v[5 + n + k], M2, dt) > 0.0)
+                        or (M2 == 0.0 and ga >= 0.0 and gb >= 0.0)):
                     clear = False
                     break
             if clear:
@@ -426,7 +427,12 @@ class BacklashPlant:
             hit = self._search(md, sd, xi, span, Pend)
             if hit is None:
                 self._z = (Pend[:5] @ xi) if span > 0.0 else xi[:5].copy()
-                self._touch = None
+                tk = self._touch
+                if tk is not None:
+                    # still exactly on the boundary (event at the very end of the step)?
+                    xi[:5] = self._z
+                    if float(md.E0[tk] @ xi) + md.h0[tk] > 0.0:
+                        self._touch = None
                 return
             t_e, k, z_e = hit
             xi[:5] = z_e
@@ -508,8 +514,9 @@ class BacklashPlant:
                     roots.append(k)
                 else:
                     split = True
-            elif not (gb > 0.0 and (_lower_bound(ga, da, gb, db, M2, h) > 0.0
-                                    or (a == 0.0 and _taylor_positive(ga, da, g2[k], M3, h)))):
+            elif not ((gb > 0.0 and (_lower_bound(ga, da, gb, db, M2, h) > 0.0
+                                     or (a == 0.0 and _taylor_positive(ga, da, g2[k], M3, h))))
+                      or (M2 == 0.0 and ga >= 0.0)):     # exactly linear (e.g. at rest)
                 split = True
         if split and h > _T_MIN:
             # split at the coarsest precomputed instant inside, else at the middle
