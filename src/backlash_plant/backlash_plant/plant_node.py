@@ -257,6 +257,10 @@ class PlantNode(Node):
             return
         now = time.monotonic_ns()
         if not self.started:
+            self.get_logger().debug(f"start? subscribers={self.pub_js.get_subscription_count()} "
+                                    f"command publishers={self.sub_cmd.get_publisher_count()} "
+                                    f"horizon={self.sync.horizon} load={self.load.latest}",
+                                    throttle_duration_sec=0.2)
             if self._start_conditions():
                 if self._start_ok_since is None:
                     self._start_ok_since = now

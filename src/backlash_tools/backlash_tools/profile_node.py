@@ -49,6 +49,11 @@ PARAMS = (
       "(keep below the QoS depth of 1000)", ge=1, le=1000),
     P("lookahead", 200, "windowed publishing: messages per topic kept published ahead of the "
       "plant's time", ge=1, le=900),
+    P("wait_for_reference_subscribers", 0, "publish nothing until /speed_reference has this many "
+      "matched subscriptions (live delivery instead of the slower transient-local catch-up)",
+      ge=0, le=1000),
+    P("wait_for_load_subscribers", 0, "likewise for /load_torque", ge=0, le=1000),
+    P("wait_for_horizon_subscribers", 0, "likewise for /profile_horizon", ge=0, le=1000),
 )
 
 
@@ -92,6 +97,32 @@ class ProfileNode(Node):
         self._sub = None
         self._t_est = None
         self._next_wake = -1
+        self.started = False
+        self._start_timer = None
+        if self._subscribers_ready():
+            self._begin()
+        else:
+            self._start_timer = self.create_timer(0.005, self._try_begin,
+                                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f"{label}: {len(self.ref)} speed-reference and {len(self.tl)} load-torque changes"
+            f"{', windowed (lookahead ' + str(p['lookahead']) + ')' if self.windowed else ''}"
+            f"{', waiting for subscribers' if not self.started else ', published'}")
+
+    def _subscribers_ready(self) -> bool:
+        return (self.pub_ref.get_subscription_count() >= self.cfg["wait_for_reference_subscribers"]
+                and self.pub_tl.get_subscription_count() >= self.cfg["wait_for_load_subscribers"]
+                and self.pub_h.get_subscription_count() >= self.cfg["wait_for_horizon_subscribers"])
+
+    def _try_begin(self) -> None:
+        if not self.started and self._subscribers_ready():
+            self._start_timer.cancel()
+            self._begin()
+            self.get_logger().info("subscribers matched: profiles published")
+
+    def _begin(self) -> None:
+        self.started = True
+        p = self.cfg
         if not self.windowed:
             self._publish_until(None)
         else:
@@ -102,9 +133,6 @@ class ProfileNode(Node):
                 self._sub = self.create_subscription(JointState, T.JOINT_STATES, self._on_first_state,
                                                      T.qos(T.JOINT_STATES))
                 self.create_timer(0.02, self._wall_window, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.get_logger().info(
-            f"{label}: {len(self.ref)} speed-reference and {len(self.tl)} load-torque changes"
-            f"{', windowed (lookahead ' + str(p['lookahead']) + ')' if self.windowed else ', all published'}")
 
     # ------------------------------------------------------------------ publishing
     def _publish_until(self, t_ns) -> None:

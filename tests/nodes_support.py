@@ -1,0 +1,170 @@
+"""Helpers of the node tests (tests/test_nodes_*.py, tests/test_run*.py): one rclpy context per
+test on its own domain, bounded spinning, message collectors, scenario files, process checks."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.experimental import EventsExecutor
+from rclpy.parameter import Parameter
+
+from backlash_plant import topics as T
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIOS = REPO / "scenarios"
+
+_counter = [0]
+
+
+def domain_id() -> int:
+    """The worker's domain (conftest: one per xdist worker and run); tests in a worker run one
+    after the other and tear everything down, so each test has the domain to itself."""
+    return int(os.environ.get("ROS_DOMAIN_ID", "0"))
+
+
+def params(**kw) -> list:
+    return [Parameter(k, value=v) for k, v in kw.items()]
+
+
+class Harness:
+    """A context, an EventsExecutor and the nodes of one test; ``close()`` tears all down."""
+
+    def __init__(self, domain: int | None = None):
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id() if domain is None else domain)
+        self.executor = EventsExecutor(context=self.ctx)
+        self.nodes = []
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def client(self, name: str = "test_client"):
+        _counter[0] += 1
+        return self.add(rclpy.create_node(f"{name}_{_counter[0]}", context=self.ctx))
+
+    def spin_until(self, pred, timeout: float = 10.0) -> bool:
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            if pred():
+                return True
+            self.executor.spin_once(timeout_sec=0.01)
+        return bool(pred())
+
+    def spin_for(self, seconds: float) -> None:
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            self.executor.spin_once(timeout_sec=0.005)
+
+    def close(self) -> None:
+        for n in self.nodes:
+            try:
+                self.executor.remove_node(n)
+            except Exception:   # noqa: BLE001
+                pass
+            n.destroy_node()
+        self.executor.shutdown(timeout_sec=1.0)
+        rclpy.try_shutdown(context=self.ctx)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class Collector:
+    """Subscribes a client node to topics; keeps (stamp_ns, msg) lists per topic."""
+
+    def __init__(self, node, topics):
+        self.msgs = {t: [] for t in topics}
+        for t in topics:
+            mtype = _msg_type(T.TYPES.get(t, "sensor_msgs/msg/JointState"))
+            qos = T.qos(t) if t in T.TYPES else _horizon_qos()
+            node.create_subscription(mtype, t, self._cb(t), qos)
+
+    def _cb(self, topic):
+        def cb(msg):
+            st = msg.clock if topic == T.CLOCK else msg.header.stamp
+            self.msgs[topic].append((T.stamp_ns(st), msg))
+        return cb
+
+    def by_stamp(self, topic) -> dict:
+        return {s: m for s, m in self.msgs[topic]}
+
+    def count(self, topic) -> int:
+        return len(self.msgs[topic])
+
+
+def _horizon_qos():
+    from backlash_plant.node_common import horizon_qos
+    return horizon_qos()
+
+
+def _msg_type(name: str):
+    pkg, _, cls = name.split("/")
+    mod = __import__(f"{pkg}.msg", fromlist=[cls])
+    return getattr(mod, cls)
+
+
+def write_scenario(path: Path, name="short", duration=0.05, reference=None, load=None, initial=None) -> Path:
+    """A small scenario YAML: by default a reference step and a load step within 50 ms."""
+    import yaml
+    data = {"name": name, "duration": duration,
+            "initial": initial or {"type": "rest"},
+            "reference": reference or [{"t": 0.0, "value": 20.0}, {"t": 0.02, "value": -20.0}],
+            "load_torque": load or [{"t": 0.0, "value": 0.0}, {"t": 0.035, "value": -2.0}]}
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+# ----------------------------------------------------------------------------- processes
+def stack_processes(marker: str | None = None) -> list[tuple[int, str]]:
+    """(pid, cmdline) of running processes that are nodes of this stack (optionally whose
+    environment or command line holds ``marker``)."""
+    out = []
+    mods = ("backlash_plant.plant_node", "backlash_pi.pi_node", "backlash_mpc.mpc_node",
+            "backlash_tools.profile_node", "backlash_tools.recorder_node")
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if not any(m in cmd for m in mods):
+            continue
+        if marker is not None:
+            try:
+                env = (d / "environ").read_bytes()
+            except OSError:
+                continue
+            if marker.encode() not in env and marker not in cmd:
+                continue
+        out.append((int(d.name), cmd))
+    return out
+
+
+def run_cli(args, env=None, timeout=180.0, **kw) -> subprocess.CompletedProcess:
+    """``backlash ...`` as a subprocess in its own session; killed (group) if it overruns."""
+    p = subprocess.Popen([sys.executable, "-m", "backlash_tools.cli"] + list(args), env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, **kw)
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        out, err = p.communicate()
+        raise AssertionError(f"backlash {' '.join(map(str, args))} overran {timeout} s:\n{err.decode()[-3000:]}")
+    return subprocess.CompletedProcess(p.args, p.returncode, out.decode(), err.decode())
+
+
+def marked_env(marker: str) -> dict:
+    env = dict(os.environ)
+    env["BACKLASH_TEST_MARKER"] = marker
+    return env

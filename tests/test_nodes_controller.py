@@ -1,0 +1,201 @@
+"""pi_node / mpc_node alone, driven by a test client: matching by stamp, repeated samples,
+wait_for_profile, bad messages (NaN, Inf, out of range) never becoming torque."""
+import math
+
+import pytest
+
+from backlash_pi import PIController
+from backlash_plant import topics as T
+from backlash_plant.node_common import FOREVER_NS, PROFILE_HORIZON, horizon_message, horizon_qos
+from backlash_pi.pi_node import PINode
+from sensor_msgs.msg import JointState
+
+from nodes_support import Collector, Harness, params
+
+PNS = 250_000
+
+
+class Client:
+    def __init__(self, h):
+        n = self.node = h.client("ctrl_client")
+        self.rec = Collector(n, [T.MOTOR_TORQUE_COMMAND, T.CONTROLLER_STATE, T.DIAGNOSTICS])
+        self.js = n.create_publisher(JointState, T.JOINT_STATES, T.qos(T.JOINT_STATES))
+        self.ref = n.create_publisher(JointState, T.SPEED_REFERENCE, T.qos(T.SPEED_REFERENCE))
+        self.load = n.create_publisher(JointState, T.LOAD_TORQUE, T.qos(T.LOAD_TORQUE))
+        self.hor = n.create_publisher(JointState, PROFILE_HORIZON, horizon_qos())
+
+    def state(self, k, w_m=0.0, w_l=0.0, th_m=0.0, th_l=0.0):
+        self.js.publish(T.joint_states(k * PNS, [w_m, w_l, th_m, th_l, 0.0], 0.0, 0.0))
+
+    def commands(self):
+        return [(s, m.effort[0]) for s, m in self.rec.msgs[T.MOTOR_TORQUE_COMMAND]]
+
+
+@pytest.fixture
+def harness():
+    h = Harness()
+    yield h
+    h.close()
+
+
+def _ready(h, c, node):
+    """Wait until the node's subscriptions are matched with the client's publishers."""
+    assert h.spin_until(lambda: c.js.get_subscription_count() >= 1 and c.ref.get_subscription_count() >= 1
+                        and c.load.get_subscription_count() >= 1, 10)
+
+
+def test_standalone_pi_answers_by_stamp(harness):
+    h = harness
+    c = Client(h)
+    node = h.add(PINode(context=h.ctx))
+    _ready(h, c, node)
+    c.ref.publish(T.speed_reference(0, 10.0))
+    assert h.spin_until(lambda: node.ref.count == 1, 5)
+    ref = PIController()
+    for k, w_l in enumerate((0.0, 1.0, 2.5)):
+        c.state(k, w_m=w_l, w_l=w_l)
+        assert h.spin_until(lambda: len(c.commands()) == k + 1, 5)
+        u = ref.update(k * 250e-6, 250e-6, w_l, w_l, 0.0, 10.0, 0.0)
+        assert c.commands()[-1] == (k * PNS, u)
+    # repeated sample: the same command again, no second update; older sample: ignored
+    c.state(2, w_m=2.5, w_l=2.5)
+    c.state(1, w_m=1.0, w_l=1.0)
+    assert h.spin_until(lambda: len(c.commands()) == 4, 5)
+    h.spin_for(0.1)
+    assert c.commands()[-1] == c.commands()[-2] and len(c.commands()) == 4
+    assert node.n["samples"] == 3 and node.n["repeated_states"] == 1 and node.n["stale_states"] == 1
+    cs = c.rec.msgs[T.CONTROLLER_STATE]
+    assert h.spin_until(lambda: len(cs) == 3, 2)
+    assert [list(m.name) for _, m in cs] == [T.CONTROLLER_STATE_NAMES] * 3
+    assert all(m.position[0] == 0.0 and m.position[1] == 0.0 and m.position[2] > 0 for _, m in cs)
+
+
+def test_profile_values_by_stamp(harness):
+    """A reference change published ahead of time applies from its stamp on."""
+    h = harness
+    c = Client(h)
+    node = h.add(PINode(context=h.ctx, parameter_overrides=params(p=1.0, i=0.0)))
+    _ready(h, c, node)
+    c.ref.publish(T.speed_reference(0, 1.0))
+    c.ref.publish(T.speed_reference(3 * PNS, 5.0))
+    c.load.publish(T.load_torque(2 * PNS, -1.0))
+    assert h.spin_until(lambda: node.ref.count == 2 and node.load.count == 1, 5)
+    for k in range(5):
+        c.state(k)
+        assert h.spin_until(lambda: len(c.commands()) == k + 1, 5)
+    assert [u for _, u in c.commands()] == [1.0, 1.0, 1.0, 5.0, 5.0]
+
+
+def test_wait_for_profile_holds_until_horizon(harness):
+    h = harness
+    c = Client(h)
+    node = h.add(PINode(context=h.ctx, parameter_overrides=params(wait_for_profile=True, p=1.0, i=0.0)))
+    _ready(h, c, node)
+    assert h.spin_until(lambda: c.hor.get_subscription_count() >= 1, 10)
+    c.state(0)
+    h.spin_for(0.2)
+    assert c.commands() == [] and node.n["profile_waits"] >= 1
+    c.ref.publish(T.speed_reference(0, 2.0))
+    c.load.publish(T.load_torque(0, 0.0))
+    h.spin_for(0.1)
+    assert c.commands() == []          # values received but not proven complete
+    c.hor.publish(horizon_message(FOREVER_NS, 0, 0))
+    assert h.spin_until(lambda: len(c.commands()) == 1, 5)
+    assert c.commands()[0] == (0, 2.0)
+
+
+def _state_msg(**over):
+    m = T.joint_states(0, [0.0, 0.0, 0.0, 0.0, 0.0], 0.0, 0.0)
+    for k, v in over.items():
+        setattr(m, k, v)
+    return m
+
+
+BAD_STATES = [
+    ("nan speed", _state_msg(velocity=[math.nan, 0.0])),
+    ("inf position", _state_msg(position=[0.0, math.inf])),
+    ("speed out of range", _state_msg(velocity=[0.0, 1e6])),
+    ("wrong names", _state_msg(name=["a", "b"])),
+    ("missing velocity", _state_msg(velocity=[])),
+]
+
+
+def test_bad_joint_states_never_become_torque(harness):
+    h = harness
+    c = Client(h)
+    node = h.add(PINode(context=h.ctx))
+    _ready(h, c, node)
+    for _, m in BAD_STATES:
+        c.js.publish(m)
+    assert h.spin_until(lambda: node.n["rejected_states"] == len(BAD_STATES), 5)
+    h.spin_for(0.1)
+    assert c.commands() == []
+    c.state(0, w_l=1.0)                 # a valid state for the same sample still works
+    assert h.spin_until(lambda: len(c.commands()) == 1, 5)
+    assert math.isfinite(c.commands()[0][1])
+
+
+def test_bad_profile_values_are_refused(harness):
+    h = harness
+    c = Client(h)
+    node = h.add(PINode(context=h.ctx, parameter_overrides=params(p=1.0, i=0.0)))
+    _ready(h, c, node)
+    c.ref.publish(T.speed_reference(0, 3.0))
+    assert h.spin_until(lambda: node.ref.count == 1, 5)
+    for v in (math.nan, math.inf, -1e9):
+        c.ref.publish(T.speed_reference(0, v))
+    for v in (math.nan, -math.inf, 1e4):
+        c.load.publish(T.load_torque(0, v))
+    assert h.spin_until(lambda: node.n["rejected_reference"] == 3 and node.n["rejected_load"] == 3, 5)
+    c.state(0)
+    assert h.spin_until(lambda: len(c.commands()) == 1, 5)
+    assert c.commands()[0] == (0, 3.0)
+
+
+def test_core_output_nan_is_not_published(harness):
+    h = harness
+    c = Client(h)
+    node = h.add(PINode(context=h.ctx))
+    _ready(h, c, node)
+
+    class Broken:
+        info = node.ctrl.info
+        fallback_count = 0
+
+        def update(self, *a):
+            return math.nan
+
+    node.ctrl = Broken()
+    c.state(0)
+    assert h.spin_until(lambda: node.n["bad_outputs"] == 1, 5)
+    h.spin_for(0.1)
+    assert c.commands() == []
+
+
+def test_output_clamped_to_max_torque(harness):
+    h = harness
+    c = Client(h)
+    node = h.add(PINode(context=h.ctx, parameter_overrides=params(config="unsaturated", max_torque=5.0)))
+    _ready(h, c, node)
+    c.ref.publish(T.speed_reference(0, 100.0))
+    assert h.spin_until(lambda: node.ref.count == 1, 5)
+    c.state(0)
+    assert h.spin_until(lambda: len(c.commands()) == 1, 5)
+    assert c.commands()[0][1] == 5.0 and node.n["clamped_outputs"] == 1
+
+
+def test_mpc_node_standalone(harness):
+    from backlash_mpc.mpc_node import MPCNode
+    h = harness
+    c = Client(h)
+    node = h.add(MPCNode(context=h.ctx))
+    _ready(h, c, node)
+    c.ref.publish(T.speed_reference(0, 50.0))
+    assert h.spin_until(lambda: node.ref.count == 1, 5)
+    for k in range(3):
+        c.state(k)
+        assert h.spin_until(lambda: len(c.commands()) == k + 1, 10)
+    assert all(math.isfinite(u) and abs(u) <= 10.0 + 1e-9 for _, u in c.commands())
+    cs = c.rec.msgs[T.CONTROLLER_STATE]
+    assert h.spin_until(lambda: len(cs) == 3, 2)
+    assert {m.position[0] for _, m in cs} <= {1.0, -1.0, 2.0, -2.0}
