@@ -340,3 +340,20 @@ def test_no_chattering_on_benchmark_sequences():
             assert a.kind != b.kind
             if b.kind == "release":
                 assert b.flank == a.flank
+
+
+def test_leaving_a_flank_and_coming_back_within_microseconds():
+    """On +alpha with the twist pulling the gear off (s < 0) but the motor faster than
+    the load: th_b dips below alpha and returns 4.3 us later (the oracle's root finder
+    once returned the start itself here)."""
+    x0 = np.array([2.28283916, 0.77116887, 0.00863661, 0.0, P.alpha])
+    T_m, T_l = -0.7528214964521874, 0.1265471415946578
+    assert s_of(x0) < 0.0
+    plant = BacklashPlant(P, x0)
+    assert plant.mode == "backlash"
+    plant.step(T_m, T_l, 1e-4)
+    t_imp = brentq(lambda t: free_flight(x0, T_m, T_l, t)[4] - P.alpha, 1e-7, 1e-4,
+                   xtol=1e-18, rtol=8.9e-16)
+    assert [(e.kind, e.flank) for e in plant.events] == [("impact", 1)]
+    assert abs(plant.events[0].time - t_imp) < 1e-12
+    assert plant.mode == "positive_contact"

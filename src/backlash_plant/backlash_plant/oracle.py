@@ -14,9 +14,13 @@ with terminal event functions, restarting the integration at each one:
 * positive contact: ``s`` falling through 0 (release), negative contact: ``s``
   rising through 0, with ``s = d(dtheta)/dt + (c/b)(dtheta - th_b)``.
 
-At an impact ``th_b`` is set to the flank exactly; contact is entered only if the
-contact torque ``b*s`` is positive on that flank (a zero-speed touch is not a
-contact).
+At an impact ``th_b`` is set to the flank exactly; contact is entered (and the
+impact recorded) only if the contact torque ``b*s`` is positive on that flank (a
+zero-speed touch is not a contact). After a restart exactly on an event surface
+the first ``restart_skip = 1e-10 s`` is integrated without events and the mode
+conditions are checked at its end (solve_ivp's root finder would otherwise return
+the start itself when the function dips and comes back within one solver step),
+so event times within 1e-10 s of the previous event are that coarse.
 
 solve_ivp looks for sign changes of the event functions only between its own
 steps, and near equilibrium DOP853 at rtol 1e-12 happily takes one step per
@@ -46,7 +50,7 @@ class IvpPlant:
 
     def __init__(self, params: PlantParams | None = None, x0=None, *, method: str = "DOP853",
                  rtol: float = 1e-12, atol=(1e-12, 1e-12, 1e-15, 1e-15, 1e-15),
-                 max_step: float = 5e-6, max_events_per_step: int = 64):
+                 max_step: float = 5e-6, restart_skip: float = 1e-10, max_events_per_step: int = 64):
         # lazy import: GearEvent lives in plant.py, but nothing numeric is shared with it
         from .plant import GearEvent
 
@@ -57,6 +61,7 @@ class IvpPlant:
         self.rtol = rtol
         self.atol = np.broadcast_to(np.asarray(atol, dtype=float), (5,)).copy()
         self.max_step = max_step
+        self.restart_skip = restart_skip
         self.max_events_per_step = max_events_per_step
         self._A = {BACKLASH: backlash_matrix(p), POSITIVE: contact_matrix(p),
                    NEGATIVE: contact_matrix(p)}
@@ -80,6 +85,7 @@ class IvpPlant:
         self.t = 0.0
         self.events = []
         self._mode = self._mode_of(x)
+        self._on_boundary = abs(x[4]) == a
 
     def _s(self, x) -> float:
         p = self.params
@@ -92,6 +98,18 @@ class IvpPlant:
             return BACKLASH
         flank = POSITIVE if x[4] > 0 else NEGATIVE
         return flank if flank * self._s(x) >= 0.0 else BACKLASH
+
+    def _switch(self, x, kind, flank, t_loc):
+        """Apply an event at local time t_loc to the projected state x."""
+        self._x = x
+        self._on_boundary = True
+        if kind == "impact":
+            if flank * self._s(x) <= 0.0:
+                return                          # a touch at zero speed, leaving: not a contact
+            self._mode = flank
+        else:
+            self._mode = BACKLASH
+        self.events.append(self._GearEvent(self.t + t_loc, kind, flank, abs(float(x[0] - x[1]))))
 
     @property
     def state(self) -> np.ndarray:
@@ -143,10 +161,33 @@ class IvpPlant:
         n_ev = 0
         while t_loc < dt:
             A = self._A[self._mode]
+            rhs = lambda t, x: A @ x + u  # noqa: E731
+            opts = dict(method=self.method, rtol=self.rtol, atol=self.atol, max_step=self.max_step,
+                        **({} if self.method in ("RK45", "RK23", "DOP853") else {"jac": A}))
+            if self._on_boundary:
+                # Starting exactly on an event surface, solve_ivp's root finder returns the
+                # start itself when the function dips and comes back within the first step:
+                # integrate restart_skip without events, then check the mode conditions.
+                self._on_boundary = False
+                t1 = min(dt, t_loc + self.restart_skip)
+                sol = solve_ivp(rhs, (t_loc, t1), self._x, **opts)
+                self.n_solver_calls += 1
+                x = sol.y[:, -1].copy()
+                t_loc = t1
+                if self._mode == BACKLASH and abs(x[4]) > a:
+                    flank = 1 if x[4] > 0 else -1
+                    x[4] = flank * a
+                    self._switch(x, "impact", flank, t_loc)
+                elif self._mode != BACKLASH and self._mode * self._s(x) < 0.0:
+                    x[4] = self._mode * a
+                    self._switch(x, "release", self._mode, t_loc)
+                else:
+                    if self._mode != BACKLASH:
+                        x[4] = self._mode * a
+                    self._x = x
+                continue
             events, labels = self._event_functions(self._mode)
-            sol = solve_ivp(lambda t, x: A @ x + u, (t_loc, dt), self._x, method=self.method,
-                            rtol=self.rtol, atol=self.atol, events=events, max_step=self.max_step,
-                            **({} if self.method in ("RK45", "RK23", "DOP853") else {"jac": A}))
+            sol = solve_ivp(rhs, (t_loc, dt), self._x, events=events, **opts)
             self.n_solver_calls += 1
             if sol.status < 0:
                 raise RuntimeError(f"solve_ivp failed at t = {self.t + t_loc}: {sol.message}")
@@ -162,13 +203,8 @@ class IvpPlant:
             x = sol.y_events[k][0].copy()
             kind, flank = labels[k]
             x[4] = flank * a
-            self._x = x
             t_loc = te
-            self.events.append(self._GearEvent(self.t + te, kind, flank, abs(float(x[0] - x[1]))))
-            if kind == "impact":
-                self._mode = flank if flank * self._s(x) > 0.0 else BACKLASH
-            else:
-                self._mode = BACKLASH
+            self._switch(x, kind, flank, te)
             n_ev += 1
             if n_ev > self.max_events_per_step:
                 raise RuntimeError(f"more than {self.max_events_per_step} gear events in one step at t = {self.t}")

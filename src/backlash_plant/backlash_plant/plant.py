@@ -216,14 +216,19 @@ class _StepData:
             # rows: z(dt) (5), g(dt)-h0 (n), g'(dt) (n), g(0)-h0 (n), g'(0) (n), Re P, Im P (3+3)
             F = np.vstack([md.Ev @ phi, md.E0[:2 * md.n], md.PRI])
             self.fast[code] = (F, phi, (md.w2 * growth).tolist())
+        self.build_grid()
 
     def build_grid(self):
         """Exponentials at the dyadic instants k dt / 2**_LEVELS, as evaluation rows."""
         n_pts = 2 ** _LEVELS
         self.ts = [self.dt * k / n_pts for k in range(n_pts + 1)]
         self.grid = {}
+        phis = {}
         for code, md in self.modes.items():
-            self.grid[code] = [md.Ev @ md.phi(t) for t in self.ts]
+            key = id(md.M)                     # the two contact modes share M
+            if key not in phis:
+                phis[key] = [md.phi(t) for t in self.ts]
+            self.grid[code] = [md.Ev @ P for P in phis[key]]
 
     def split_index(self, a: float, b: float):
         """Index of the coarsest precomputed instant strictly inside (a, b), or None."""
@@ -413,8 +418,6 @@ class BacklashPlant:
     # ------------------------------------------------------------- slow path
     def _advance(self, sd: _StepData, xi: np.ndarray, dt: float) -> None:
         """Integrate over ``dt`` with event location (``xi`` holds [z; T_m; T_l])."""
-        if sd.grid is None:
-            sd.build_grid()
         t_loc = 0.0
         n_ev = 0
         while True:
@@ -540,14 +543,19 @@ class BacklashPlant:
         return best[0], best[2], np.array(best[1])
 
     def _root(self, ctx, k, a, b, va, vb):
-        """Zero of event function k in [a, b] (g(a) >= 0 > g(b), decreasing): (t, z)."""
+        """Zero of event function k in [a, b] (g(a) >= 0 > g(b), decreasing): (t, z).
+
+        Safeguarded Newton on the exact solution, started at the zero of the cubic
+        Hermite interpolant; returns the last evaluated instant once the Newton
+        correction there is below 1e-15 s, with the state at that instant.
+        """
         md, sd, xi = ctx[0], ctx[1], ctx[2]
         ga, gb = va[1][k], vb[1][k]
         if ga <= 0.0:
             return a, va[0]
         lo, hi = a, b
-        t = a + (b - a) * ga / (ga - gb)
-        for _ in range(100):
+        t = _hermite_zero(ga, va[2][k], gb, vb[2][k], a, b)
+        for _ in range(200):
             if not lo < t < hi:
                 t = 0.5 * (lo + hi)
             z, g, d = self._eval(md, sd, xi, t, None)
@@ -558,18 +566,38 @@ class BacklashPlant:
                 lo = t
             else:
                 hi = t
-            step = -gk / dk if dk < 0.0 else math.inf
-            t_new = t + step
+            if dk < 0.0:
+                step = -gk / dk
+                if abs(step) < _NEWTON_TOL:
+                    return t, z
+                t_new = t + step
+            else:
+                t_new = math.inf
             if not lo < t_new < hi:
+                if hi - lo <= _NEWTON_TOL:
+                    return t, z
                 t_new = 0.5 * (lo + hi)
-                if hi - lo <= 2 * _NEWTON_TOL:
-                    break
-            elif abs(step) < _NEWTON_TOL:
-                t = t_new
-                break
             t = t_new
-        z, g, d = self._eval(md, sd, xi, t, None)
         return t, z
+
+
+def _hermite_zero(ga, da, gb, db, a, b):
+    """Zero in (a, b) of the cubic Hermite interpolant (ga > 0 > gb), by a few Newton steps."""
+    h = b - a
+    ma, mb = da * h, db * h
+    c3 = 2 * ga + ma - 2 * gb + mb
+    c2 = -3 * ga - 2 * ma + 3 * gb - mb
+    s = ga / (ga - gb)
+    for _ in range(6):
+        p = ((c3 * s + c2) * s + ma) * s + ga
+        dp = (3 * c3 * s + 2 * c2) * s + ma
+        if dp >= 0.0:
+            break
+        s_new = s - p / dp
+        if not 0.0 < s_new < 1.0:
+            break
+        s = s_new
+    return a + s * h
 
 
 def _as_float(name: str, value, what: str) -> float:
