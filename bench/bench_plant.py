@@ -34,18 +34,28 @@ N = 1600
 
 
 def time_steps(make, T_m, T_l, n):
-    """Per-step wall times [us] of ``n`` steps of a fresh integrator, and its event count."""
+    """Per-step wall times [us] of ``n`` steps of a fresh integrator, its speeds and events."""
     plant = make()
     plant.step(T_m[0], T_l[0], DT)          # precomputation for this dt is not a step cost
     plant.reset()
     clock = time.perf_counter_ns
     out = np.empty(n)
+    speeds = np.empty((n, 2))
     step = plant.step
     for k in range(n):
         t0 = clock()
-        step(T_m[k], T_l[k], DT)
+        x = step(T_m[k], T_l[k], DT)
         out[k] = clock() - t0
-    return out * 1e-3, len(plant.events)
+        speeds[k] = x[:2]
+    return out * 1e-3, speeds, plant.events
+
+
+def agreement(sa, ea, sb, eb):
+    """(max speed difference [rad/s], same event sequence?, max event time difference [s])."""
+    n = min(len(sa), len(sb))
+    same = [(e.kind, e.flank) for e in ea] == [(e.kind, e.flank) for e in eb]
+    dt_max = max((abs(a.time - b.time) for a, b in zip(ea, eb)), default=0.0)
+    return float(np.max(np.abs(sa[:n] - sb[:n]))), same, dt_max
 
 
 def main(argv=None):
@@ -72,18 +82,23 @@ def main(argv=None):
     setup_ms = (time.perf_counter() - t0) * 1e3
     print(f"BacklashPlant construction + precomputation for dt = 250 us: {setup_ms:.1f} ms\n")
     hdr = (f"{'sequence':<12} {'events':>6} | {'exact med':>9} {'p99':>7} {'mean':>7} {'max':>7} |"
-           f" {'oracle med':>10} {'p99':>8} {'mean':>8} | {'ratio med':>9} {'ratio mean':>10}")
-    print("us per 250 us step (OPENBLAS_NUM_THREADS=1)")
+           f" {'oracle med':>10} {'p99':>8} {'mean':>8} | {'ratio med':>9} {'ratio mean':>10} |"
+           f" {'max |dw|':>9} {'same ev':>7} {'max |dt_ev|':>11}")
+    print("us per 250 us step (OPENBLAS_NUM_THREADS=1); agreement exact vs oracle: rad/s, s")
     print(hdr)
     print("-" * len(hdr))
     for name, (T_m, T_l) in seqs.items():
-        ex = np.concatenate([time_steps(BacklashPlant, T_m, T_l, N)[0] for _ in range(args.reps)])
-        n_ev = time_steps(BacklashPlant, T_m, T_l, N)[1]
+        runs = [time_steps(BacklashPlant, T_m, T_l, N) for _ in range(args.reps)]
+        ex = np.concatenate([r[0] for r in runs])
+        _, s_ex, e_ex = runs[0]
         no = min(args.oracle_steps, N)
-        orc, _ = time_steps(IvpPlant, T_m, T_l, no)
-        print(f"{name:<12} {n_ev:>6d} | {np.median(ex):9.1f} {np.percentile(ex, 99):7.1f} {ex.mean():7.1f}"
+        orc, s_or, e_or = time_steps(IvpPlant, T_m, T_l, no)
+        e_ex_cut = [e for e in e_ex if e.time <= no * DT]
+        dw, same, dte = agreement(s_ex, e_ex_cut, s_or, e_or)
+        print(f"{name:<12} {len(e_ex):>6d} | {np.median(ex):9.1f} {np.percentile(ex, 99):7.1f} {ex.mean():7.1f}"
               f" {ex.max():7.0f} | {np.median(orc):10.0f} {np.percentile(orc, 99):8.0f} {orc.mean():8.0f} |"
-              f" {np.median(orc) / np.median(ex):9.0f} {orc.mean() / ex.mean():10.0f}")
+              f" {np.median(orc) / np.median(ex):9.0f} {orc.mean() / ex.mean():10.0f} |"
+              f" {dw:9.1e} {str(same):>7} {dte:11.1e}")
     print(f"\nexact: {args.reps} x {N} steps each; oracle: solve_ivp DOP853 rtol 1e-12, max_step 5 us, "
           f"{min(args.oracle_steps, N)} steps; goal: exact median <= 25 us")
 
