@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import os
 import signal
-import sys
 import textwrap
 import time
 
@@ -11,7 +10,7 @@ import pytest
 
 from backlash_plant import topics as T
 from backlash_tools.bag import BagError, BagReader, BagWriter, recover_bag
-from test_bag_support import PY, by_topic, child_env, plain, start, stop, write_stack_bag
+from test_bag_support import PY, by_topic, plain, start, stop, write_stack_bag
 
 
 @pytest.fixture(scope="module")

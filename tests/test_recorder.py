@@ -134,3 +134,37 @@ def test_bad_output_refused_before_subscribing(tmp_path):
             RecorderNode(context=ctx, parameter_overrides=_params(
                 output=tmp_path / "x", log_time="bogus"))
     assert not (tmp_path / "x").exists()
+
+
+def test_adapts_to_best_effort_publisher(tmp_path):
+    """A best-effort publisher does not match the recorder's reliable subscription: the graph
+    check resubscribes best effort, and the offered QoS stored is the publisher's."""
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    out = tmp_path / "be"
+    with ros_context() as ctx:
+        ex = events_executor(ctx)
+        pub_node = rclpy.create_node("test_be_publisher", context=ctx)
+        pub = pub_node.create_publisher(JointState, T.JOINT_STATES, QoSProfile(
+            depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+        rec = RecorderNode(context=ctx, parameter_overrides=_params(
+            output=out, topics=[T.JOINT_STATES]))
+        try:
+            ex.add_node(pub_node)
+            ex.add_node(rec)
+            assert spin_until(ex, lambda: (rec.poll(force=True) or True)
+                              and pub.get_subscription_count() > 0, 10.0)
+            assert rec._sub_qos[T.JOINT_STATES].reliability == ReliabilityPolicy.BEST_EFFORT
+            for k in range(20):
+                pub.publish(T.joint_states(k, [0] * 5, 0, 0))
+                spin_for(ex, 0.005)
+            spin_until(ex, lambda: rec.counts[T.JOINT_STATES] >= 20, 5.0)
+        finally:
+            rec.close()
+            rec.destroy_node()
+            pub_node.destroy_node()
+            ex.shutdown()
+    with BagReader(out) as r:
+        assert r.topics[T.JOINT_STATES].count >= 18  # best effort: a loss is allowed
+        assert r.topics[T.JOINT_STATES].qos[0]["reliability"] == "best_effort"

@@ -745,7 +745,6 @@ class _McapFile:
 
     def __init__(self, path: Path, recover: bool):
         from mcap.exceptions import McapError
-        from mcap.records import Footer
         from mcap.reader import SeekingReader
 
         self.path = path

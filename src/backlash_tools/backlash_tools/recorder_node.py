@@ -1,4 +1,4 @@
-"""Recorder node: the stack's topics (or any) into a rosbag2-compatible MCAP bag (backlash_tools.bag).
+"""Recorder node: the stack's topics (or any) into a rosbag2-compatible MCAP bag (``bag.py``).
 
 Run::
 
@@ -28,9 +28,11 @@ stored per topic are the publishers' (read from the graph at the first message).
 
 Subscriptions are raw (serialized): messages are written as received, never deserialized. The node
 spins on an EventsExecutor with a timeout in a loop (see ROS2-NOTES: EventsExecutor spin without a
-timeout is broken here). SIGINT and SIGTERM stop the loop and close a complete bag; the counts per
-topic are printed at the end. After SIGKILL the bag is truncated: see backlash_tools.bag on
-recovering it (everything older than about a second before the kill is readable).
+timeout is broken here). SIGINT and SIGTERM stop the loop (rclpy's own SIGINT handler is not
+installed), the messages already received are written during 0.1 s more, and a complete bag is
+closed; the counts per topic are printed at the end. After SIGKILL the bag is truncated: see
+backlash_tools.bag on recovering it (everything older than about a second before the kill is
+readable).
 Exit codes: 0 ok, 1 recording failed (e.g. disk full), 2 bad arguments / output not writable.
 """
 from __future__ import annotations
@@ -282,6 +284,9 @@ def main(args=None) -> int:
         while stop["signal"] is None and not node.stop_requested and context.ok():
             executor.spin_until_future_complete(never, timeout_sec=0.1)
             node.poll()
+        if node.error is None and context.ok():
+            # write what had already arrived when the signal came (bounded: 0.1 s)
+            executor.spin_until_future_complete(never, timeout_sec=0.1)
         if node.error is not None:
             rc = 1
     finally:

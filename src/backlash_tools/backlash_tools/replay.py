@@ -3,17 +3,20 @@
 ::
 
     backlash replay BAG [--rate X | --fast] [--topics T [T ...]] [--loop] [--clock] [--delay S]
-                        [--wait-subscribers S] [--recover]
+                        [--wait-subscribers S] [--linger S] [--recover]
 
 ``--rate X`` scales time (2 = twice as fast); ``--rate 0`` (or ``--fast``) publishes as fast as
 possible. Messages are published in log-time order at ``t0 + (log_time - first_log_time) / rate``
 (wall clock), as the raw recorded CDR, with the QoS the original publishers offered
 (``offered_qos_profiles``: reliability, durability; a keep-last depth the graph did not report
 becomes 1000). ``--clock`` publishes ``rosgraph_msgs/Clock`` on /clock carrying the log time just
-before the first message of each new log time (so nodes run with ``use_sim_time`` follow the bag;
-a recorded /clock topic is then not replayed). ``--delay S`` (default 0.5 s) waits for discovery
-before the first message; ``--wait-subscribers S`` then waits up to S s until every replayed topic
-has a subscriber (DDS discovery can take over a second on a loaded machine). ``--loop`` starts again at the end (until SIGINT/SIGTERM).
+before the first message of each new log time (so nodes run with ``use_sim_time`` follow the
+bag; a recorded /clock topic is then not replayed). ``--delay S`` (default 0.5 s) waits for
+discovery before the first message; ``--wait-subscribers S`` then waits up to S s until every
+replayed topic has a subscriber (DDS discovery can take over a second on a loaded machine).
+``--loop`` starts again at the end (until SIGINT/SIGTERM). ``--linger S`` (default 1 s) keeps the
+publishers until reliable subscribers acknowledged the last messages (a lost sample is repaired
+at the next DDS heartbeat, about every 3 s: use 3.5 when every message must arrive).
 ``--recover`` replays a truncated bag (interrupted recording) as far as it is complete.
 
 As fast as possible, a reliable subscriber slower than the replay can lose messages once the
@@ -52,13 +55,15 @@ def _publisher_qos(profiles):
 
 def replay_bag(bag, *, context=None, rate: float = 1.0, topics: Optional[Iterable[str]] = None,
                loop: bool = False, clock: bool = False, delay: float = 0.5,
-               wait_subscribers: float = 0.0, recover: bool = False, executor=None,
+               wait_subscribers: float = 0.0, linger: float = 0.5, recover: bool = False,
+               executor=None,
                stop: Optional[Callable[[], bool]] = None, node_name: str = "backlash_replay",
                on_publish: Optional[Callable[[str, int], None]] = None) -> Dict[str, int]:
     """Publish the messages of ``bag`` (path or BagReader) with their recorded timing.
 
     ``delay``: seconds to wait (for discovery) before the first message; ``wait_subscribers``:
-    then wait up to that many seconds until every publisher has a subscriber.
+    then wait up to that many seconds until every publisher has a subscriber. ``linger``: at the
+    end, wait up to that long until reliable subscribers acknowledged everything.
     ``context``: an initialised rclpy Context (default: the global one). ``executor``: if given,
     it is spun (spin_once with a timeout) while waiting, instead of sleeping. ``stop()``: checked
     while waiting and between messages; True ends the replay. ``on_publish(topic, log_time_ns)``
@@ -141,8 +146,8 @@ def replay_bag(bag, *, context=None, rate: float = 1.0, topics: Optional[Iterabl
                     on_publish(topic, log_time)
             if not loop or stop() or first is None:
                 break
-        # let reliable subscribers acknowledge the tail before the publishers go (at most 0.5 s)
-        deadline = time.monotonic() + 0.5
+        # let reliable subscribers acknowledge the tail before the publishers go (at most linger)
+        deadline = time.monotonic() + linger
         for pub in all_pubs:
             left = deadline - time.monotonic()
             if left <= 0:
@@ -173,6 +178,10 @@ def _parse_args(argv):
                    help="seconds to wait for discovery before the first message (default 0.5)")
     p.add_argument("--wait-subscribers", type=float, default=0.0, metavar="S",
                    help="after the delay, wait up to S seconds until every topic has a subscriber")
+    p.add_argument("--linger", type=float, default=1.0, metavar="S",
+                   help="at the end, wait up to S seconds for reliable subscribers to acknowledge "
+                   "the last messages (default 1; DDS repairs a lost sample at its heartbeat, "
+                   "about every 3 s: use 3.5 when every message must arrive)")
     p.add_argument("--recover", action="store_true",
                    help="replay a truncated bag (interrupted recording) as far as it is complete")
     return p.parse_args(argv)
@@ -211,7 +220,7 @@ def main(argv=None) -> int:
     try:
         counts = replay_bag(reader, context=context, rate=rate, topics=opts.topics,
                             loop=opts.loop, clock=opts.clock, delay=opts.delay,
-                            wait_subscribers=opts.wait_subscribers,
+                            wait_subscribers=opts.wait_subscribers, linger=opts.linger,
                             stop=lambda: stopped["signal"] is not None)
     except BagError as exc:
         print(f"backlash replay: error: {exc}", file=sys.stderr)
