@@ -175,3 +175,33 @@ def test_write_raw_cdr_and_publish_time(tmp_path):
         decoded = [r.deserialize(raw, c.msgtype) for c, _, raw in r.messages()]
         assert r.connections[0].ext.offered_qos_profiles[0].depth == 10  # rclpy default QoS
     assert [plain(d) for d in decoded] == [plain(msg)] * 2
+
+
+def test_cdr_length_is_exact_for_common_types():
+    """serialize_message pads to Fast CDR's size estimate; the writer cuts to the exact length,
+    which both rclpy and the strict rosbags deserializer accept."""
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import deserialize_message, serialize_message
+    from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue
+    from rosbags.typesys import Stores, get_typestore
+    from sensor_msgs.msg import Image, Imu
+    from std_msgs.msg import Bool, ByteMultiArray, String
+    from backlash_tools.bag import cdr_length
+    store = get_typestore(Stores.ROS2_JAZZY)
+    cases = [Imu(), Image(data=[1, 2, 3], encoding="rgb8"), PoseStamped(), Bool(data=True),
+             String(data="héllo"), ByteMultiArray(data=[b"\x01", b"\x02"]),
+             ParameterEvent(node="/x", new_parameters=[Parameter(name="a", value=ParameterValue(
+                 type=2, integer_value=5, byte_array_value=[b"\x01"], double_array_value=[1.0]))]),
+             T.speed_reference(1, 2.0), T.gear_events(3, [])]
+    trimmed = 0
+    for m in cases:
+        data = serialize_message(m)
+        n = cdr_length(m)
+        assert n <= len(data)
+        trimmed += n < len(data)
+        assert deserialize_message(data[:n], type(m)) == m
+        name = f"{type(m).__module__.split('.')[0]}/msg/{type(m).__name__}"
+        assert plain(store.deserialize_cdr(data[:n], name)) == plain(m)
+        with pytest.raises(Exception):  # one byte short is detected: the length is exact
+            store.deserialize_cdr(data[:n - 1] if n % 4 != 1 else data[:n - 4], name)
+    assert trimmed >= 2
