@@ -158,7 +158,6 @@ def test_energy_never_increases_without_input_across_impacts():
     plant = BacklashPlant(P, x0)
     h = 10e-6
     E = energy(P, plant.state)
-    n_imp = 0
     for _ in range(3000):                       # 30 ms sampled every 10 us
         x = plant.step(0.0, 0.0, h)
         E1 = energy(P, x)

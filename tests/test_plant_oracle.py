@@ -96,9 +96,11 @@ def _critical_damping_b(p):
     from scipy.optimize import brentq
 
     def disc(b):
-        q = PlantParams(**{**p.to_dict(), "b": b})
-        A = BacklashPlant(q)._modes[1]
-        lam = np.linalg.eigvals(A.M[:5, :5][np.ix_([0, 1, 2], [0, 1, 2])] - 0.0)
+        # contact dynamics of [w_m, w_l, dtheta]; oscillatory while the eigenvalues are complex
+        A = np.array([[-(p.b_m + b) / p.J_m, b / p.J_m, -p.c / p.J_m],
+                      [b / p.J_l, -(p.b_l + b) / p.J_l, p.c / p.J_l],
+                      [1.0, -1.0, 0.0]])
+        lam = np.linalg.eigvals(A)
         return float(np.max(np.abs(lam.imag))) - 1e-3 * float(np.max(np.abs(lam)))
     return brentq(disc, 1.0, 20.0, xtol=1e-14)
 
