@@ -101,3 +101,11 @@ def test_bad_yaml_refused(tmp_path, text, match):
 def test_missing_yaml_file(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         PlantParams.from_yaml(tmp_path / "nope.yaml")
+
+
+def test_yaml_exponent_without_a_decimal_point_is_a_number(tmp_path):
+    # YAML 1.1 reads `1e-3` as a string; our loader reads it as the float users mean
+    f = tmp_path / "p.yaml"
+    f.write_text("J_m: 1e-3\nc: 2E+4\n")
+    p = PlantParams.from_yaml(f)
+    assert p.J_m == 1e-3 and p.c == 2e4

@@ -6,6 +6,7 @@ file is refused before anything runs.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import fields
 from pathlib import Path
 from typing import Any, Mapping
@@ -62,6 +63,20 @@ def check_keys(owner: str, data: Mapping[str, Any], cls) -> None:
                           f"allowed: {', '.join(sorted(known))}")
 
 
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that also reads ``1e-3`` (YAML 1.1 wants ``1.0e-3``) as a float."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                  |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                  |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                  |[-+]?\.(?:inf|Inf|INF)
+                  |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
+
+
 def load_yaml(path: str | Path, owner: str) -> Any:
     """Read a YAML file, turning I/O and syntax errors into ConfigError."""
     p = Path(path)
@@ -70,7 +85,7 @@ def load_yaml(path: str | Path, owner: str) -> Any:
     except OSError as exc:
         raise ConfigError(f"{owner}: cannot read {p}: {exc.strerror or exc}") from None
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{owner}: {p} is not valid YAML: {exc}") from None
 
