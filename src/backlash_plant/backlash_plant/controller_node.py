@@ -17,27 +17,29 @@ u_k once and publishes it. A repeated ``/joint_states`` for the sample just comp
 same command again (no second update); older samples are ignored.
 
 Wall clock: a 4 kHz steady timer; each tick computes from the latest ``/joint_states`` and the
-profile values in force at its stamp (zero-order hold), stamps the command with that sample;
-ticks with no new sample since the previous one are counted as stale, late and missed periods
-are counted and reported.
+profile values in force at its stamp, and stamps the command with that sample; a tick with no
+new sample since the previous one holds the output (nothing is published; counted as stale);
+late and missed periods are counted and reported.
 
 Bad input never becomes torque: a malformed, non-finite or out-of-range message is refused and
 counted; a non-finite core output is not published; an output beyond ``max_torque`` is clamped.
 """
 from __future__ import annotations
 
+import json
 import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
 from . import topics as T
-from .node_common import (CLOCK_MODES, PROFILE_HORIZON, NodeConfigError, P, ProfileSync, Samples,
-                          Schedule, TickStats, declare_parameters, diag_array, diag_status,
-                          enable_sim_time, flatten, horizon_qos, load_scenario_param)
+from .node_common import (CLOCK_MODES, PROFILE_HORIZON, CdrTemplate, NodeConfigError, P, ProfileSync,
+                          Samples, Schedule, Throttle, TickStats, declare_parameters, diag_array, diag_status,
+                          flatten, horizon_qos, load_scenario_param, parse_joint_states_raw)
 from .params import SAMPLE_PERIOD
 
 COMMON_PARAMS = (
@@ -52,7 +54,7 @@ COMMON_PARAMS = (
       "scenario (the scenario's initial torque otherwise)", unit="N m"),
     P("wait_for_profile", False, "sim clock: compute sample k only once /profile_horizon proves every "
       "/speed_reference and /load_torque message up to t_k has arrived (deterministic; needs "
-      "profile_node)"),
+      "profile_node); ignored on the wall clock"),
     P("default_speed_reference", 0.0, "w_ref before any /speed_reference message", unit="rad/s"),
     P("default_load_torque", 0.0, "T_l before any /load_torque message", unit="N m"),
     P("max_speed", 1.0e4, "/joint_states speeds and /speed_reference values with a magnitude above "
@@ -86,7 +88,16 @@ class ControllerNode(Node):
         p = declare_parameters(self, COMMON_PARAMS)
         self.cfg = p
         self.sim = p["clock"] == "sim"
-        enable_sim_time(self, p["clock"])
+        self._ros_clock = None
+        if self.sim and not self.get_parameter("use_sim_time").value:
+            # simulated time without a /clock subscription: the node clock follows the stamps of
+            # /joint_states, which are the /clock values (one message less per step)
+            try:
+                self.get_clock()._set_ros_time_is_active(True)
+                self._ros_clock = self.get_clock()
+            except AttributeError:   # pragma: no cover - other rclpy versions
+                from rclpy.parameter import Parameter
+                self.set_parameters([Parameter("use_sim_time", value=True)])
         self.finished = False
         self.exit_code = 0
         self.linger = 0.0
@@ -126,6 +137,7 @@ class ControllerNode(Node):
                       stale_states=0, repeated_states=0, beyond_end=0, profile_waits=0,
                       bad_outputs=0, clamped_outputs=0, stale_ticks=0, errors=0)
         self.compute = Samples()
+        self._throttle = Throttle(1.0)
         self.ticks = TickStats(self.period_ns)
         self._last_tick_stamp = -1
 
@@ -133,13 +145,14 @@ class ControllerNode(Node):
         self.pub_cmd = self.create_publisher(JointState, T.MOTOR_TORQUE_COMMAND, T.qos(T.MOTOR_TORQUE_COMMAND))
         self.pub_state = self.create_publisher(JointState, T.CONTROLLER_STATE, T.qos(T.CONTROLLER_STATE))
         self.pub_diag = self.create_publisher(DiagnosticArray, T.DIAGNOSTICS, T.qos(T.DIAGNOSTICS))
-        self.create_subscription(JointState, T.JOINT_STATES, self._on_joint_states, T.qos(T.JOINT_STATES))
+        self.create_subscription(JointState, T.JOINT_STATES, self._on_joint_states, T.qos(T.JOINT_STATES),
+                                 raw=True)
         self.create_subscription(JointState, T.SPEED_REFERENCE, self._on_reference, T.qos(T.SPEED_REFERENCE))
         self.create_subscription(JointState, T.LOAD_TORQUE, self._on_load, T.qos(T.LOAD_TORQUE))
         if self.wait_profile:
             self.create_subscription(JointState, PROFILE_HORIZON, self._on_horizon, horizon_qos())
-        self._m_cmd = T.motor_torque_command(0, 0.0)
-        self._m_state = T.controller_state(0, 0, False, 0.0)
+        self._t_cmd = CdrTemplate(T.motor_torque_command(0, 0.0), [("effort", 0)])
+        self._t_state = CdrTemplate(T.controller_state(0, 0, False, 0.0), [("position", i) for i in range(3)])
         self._last_cmd = None
         self.create_timer(p["diagnostics_period"], self.publish_diagnostics)
         if not self.sim:
@@ -149,9 +162,9 @@ class ControllerNode(Node):
             f"steps={'unlimited' if not self.steps else self.steps} wait_for_profile={self.wait_profile}")
 
     # ------------------------------------------------------------------ inputs
-    def _on_joint_states(self, msg: JointState) -> None:
+    def _on_joint_states(self, raw: bytes) -> None:
         try:
-            s, w_m, w_l, th_m, th_l = T.parse_joint_states(msg)
+            s, w_m, w_l, th_m, th_l = parse_joint_states_raw(raw)
         except T.MessageError as exc:
             self._reject("rejected_states", f"joint state refused: {exc}")
             return
@@ -220,7 +233,8 @@ class ControllerNode(Node):
 
     def _reject(self, counter: str, text: str) -> None:
         self.n[counter] += 1
-        self.get_logger().warning(text, throttle_duration_sec=1.0)
+        if self._throttle(counter):
+            self.get_logger().warning(f"{text} ({self.n[counter]} so far)")
 
     # ------------------------------------------------------------------ computing
     def _try_compute(self) -> None:
@@ -233,6 +247,8 @@ class ControllerNode(Node):
         self._compute(s, w_m, w_l, dtheta)
 
     def _compute(self, s: int, w_m: float, w_l: float, dtheta: float) -> None:
+        if self._ros_clock is not None:
+            self._ros_clock.set_ros_time_override(Time(nanoseconds=s))
         w_ref = self.ref.value_at(s)
         T_l = self.load.value_at(s)
         k, rem = divmod(s, self.period_ns)
@@ -242,37 +258,29 @@ class ControllerNode(Node):
             u = self.ctrl.update(t, self.period, w_m, w_l, dtheta, w_ref, T_l)
         except Exception as exc:   # noqa: BLE001 - a core failure must not kill the loop
             self.n["errors"] += 1
-            self.get_logger().error(f"controller update failed at t = {s * 1e-9:.6f} s: {exc}",
-                                    throttle_duration_sec=1.0)
+            if self._throttle("errors"):
+                self.get_logger().error(f"controller update failed at t = {s * 1e-9:.6f} s: {exc}")
             return
         dt = time.perf_counter() - t0
         self.last_stamp = s
         self.compute.add(dt)
         if not math.isfinite(u):
             self.n["bad_outputs"] += 1
-            self.get_logger().error(f"controller output {u!r} at t = {s * 1e-9:.6f} s not published",
-                                    throttle_duration_sec=1.0)
+            if self._throttle("bad_outputs"):
+                self.get_logger().error(f"controller output {u!r} at t = {s * 1e-9:.6f} s not published")
             return
         if u > self.max_torque or u < -self.max_torque:
             self.n["clamped_outputs"] += 1
             u = self.max_torque if u > 0 else -self.max_torque
-        sec, nsec = divmod(s, 1_000_000_000)
-        m = self._m_cmd
-        m.header.stamp.sec = sec
-        m.header.stamp.nanosec = nsec
-        m.effort[0] = u
-        self.pub_cmd.publish(m)
-        self._last_cmd = m
+        cmd = self._t_cmd.pack(s, u)
+        self.pub_cmd.publish(cmd)
+        self._last_cmd = cmd
         info = self.ctrl.info
-        st = self._m_state
-        st.header.stamp.sec = sec
-        st.header.stamp.nanosec = nsec
-        pos = st.position
-        pos[0] = float(info.mode_code)
-        pos[1] = 1.0 if info.fallback else 0.0
-        pos[2] = dt
-        self.pub_state.publish(st)
-        self.n["samples"] += 1
+        self.pub_state.publish(self._t_state.pack(s, float(info.mode_code), 1.0 if info.fallback else 0.0, dt))
+        n = self.n["samples"] = self.n["samples"] + 1
+        if n == 1:
+            self._cpu0 = time.process_time()
+        self._cpu1 = time.process_time()
 
     def _wall_tick(self) -> None:
         self.ticks.tick(time.monotonic_ns())
@@ -283,25 +291,31 @@ class ControllerNode(Node):
         if self.end_ns is not None and s >= self.end_ns:
             return
         if s == self._last_tick_stamp:
+            # no new sample since the last tick: the output is held (the plant keeps the last
+            # command); recomputing would integrate the same measurement twice
             self.n["stale_ticks"] += 1
+            return
         self._last_tick_stamp = s
         self._compute(*cur)
 
     # ------------------------------------------------------------------ reporting
-    def stats(self) -> dict:
+    def stats(self, full: bool = True) -> dict:
+        """Counters and timings; ``full`` adds medians and p99 (sorts the sample rings)."""
         out = dict(self.n)
         info = self.ctrl.info
         out["mode"] = info.mode
         out["mode_code"] = info.mode_code
         out["fallback_count"] = getattr(self.ctrl, "fallback_count", 0)
         out["last_sample"] = self.last_stamp * 1e-9 if self.last_stamp >= 0 else -1.0
-        out.update(flatten("compute_time_", self.compute.summary()))
+        out.update(flatten("compute_time_", self.compute.summary(full=full)))
+        if self.n["samples"] > 1:
+            out["cpu_per_sample"] = (self._cpu1 - self._cpu0) / (self.n["samples"] - 1)
         if not self.sim:
             out.update(flatten("tick_", self.ticks.summary()))
         return out
 
-    def publish_diagnostics(self) -> None:
-        st = self.stats()
+    def publish_diagnostics(self, full: bool = False) -> None:
+        st = self.stats(full)
         bad = st["rejected_states"] + st["rejected_reference"] + st["rejected_load"] + st["bad_outputs"] + st["errors"]
         level = DiagnosticStatus.WARN if bad else DiagnosticStatus.OK
         self.pub_diag.publish(diag_array(max(self.last_stamp, 0), [
@@ -309,8 +323,9 @@ class ControllerNode(Node):
                         f"mode {st['mode']}")]))
 
     def on_stop(self, reason: str = "") -> None:
-        self.publish_diagnostics()
+        self.publish_diagnostics(full=True)
         st = self.stats()
         keys = ("samples", "fallback_count", "rejected_states", "repeated_states", "bad_outputs",
                 "compute_time_median", "compute_time_p99", "tick_missed", "tick_late", "stale_ticks")
         self.get_logger().info("summary: " + ", ".join(f"{k}={st.get(k)}" for k in keys if k in st))
+        self.get_logger().info("stats " + json.dumps(st))

@@ -18,6 +18,7 @@ from __future__ import annotations
 import bisect
 import math
 import signal
+import struct
 import sys
 import time
 from dataclasses import dataclass
@@ -294,37 +295,217 @@ def horizon_qos():
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+# ------------------------------------------------------------------------ raw CDR (hot path)
+# Per-step messages go out as pre-serialized CDR bytes patched in place, and per-step inputs
+# come in through raw subscriptions parsed with struct: on these machines that saves about
+# 30 us of CPU per received and 20 us per published message against rclpy's conversions. The
+# layouts are those of topics.py (the templates are serialized topics.py messages); anything
+# that does not parse as little-endian CDR falls back to rclpy's deserializer.
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+_F64 = struct.Struct("<d")
+
+
+class CdrTemplate:
+    """A serialized message whose stamp and chosen doubles are patched in place.
+
+    ``fields``: (attribute, index) of the doubles to patch, e.g. [("position", 0)]. The byte
+    offsets are found by serializing the message with sentinel values.
+    """
+
+    def __init__(self, msg, fields, stamp_field: str = "header"):
+        from rclpy.serialization import serialize_message
+        sentinels = []
+        for j, (attr, idx) in enumerate(fields):
+            v = _F64.unpack(bytes([0x11 + j, 0x5A, 0xC3, 0x3C, 0xA5, 0x96, 0x69, 0x7F]))[0]
+            getattr(msg, attr)[idx] = v
+            sentinels.append(_F64.pack(v))
+        raw = serialize_message(msg)
+        if raw[:2] != b"\x00\x01":
+            raise RuntimeError("CdrTemplate: expected little-endian CDR")
+        self.offsets = []
+        for sent, (attr, idx) in zip(sentinels, fields):
+            off = raw.find(sent)
+            if off < 0 or raw.find(sent, off + 1) >= 0:
+                raise RuntimeError(f"CdrTemplate: cannot locate {attr}[{idx}]")
+            self.offsets.append(off)
+        end = cdr_end(raw) if stamp_field == "header" else len(raw)
+        self.buf = bytearray(raw[:end])
+        self.stamp_offset = 4          # first field after the encapsulation header
+
+    def pack(self, stamp_ns: int, *values) -> bytes:
+        buf = self.buf
+        sec, nsec = divmod(stamp_ns, 1_000_000_000)
+        _STAMP.pack_into(buf, 4, sec, nsec)
+        for off, v in zip(self.offsets, values):
+            _F64.pack_into(buf, off, v)
+        return bytes(buf)
+
+
+def _align(s: int, n: int) -> int:
+    return (s + n - 1) & ~(n - 1)
+
+
+def parse_joint_state_cdr(raw: bytes):
+    """(stamp_ns, names, position, velocity, effort) of a serialized sensor_msgs/JointState.
+
+    Raises T.MessageError if it is not well-formed little-endian CDR (callers then try rclpy's
+    deserializer, which also handles big-endian)."""
+    try:
+        if raw[0] != 0 or raw[1] != 1:
+            raise T.MessageError("not little-endian CDR")
+        b = memoryview(raw)[4:]
+        sec, nsec = _STAMP.unpack_from(b, 0)
+        s = 8
+        n = _U32.unpack_from(b, s)[0]         # frame_id (with its NUL)
+        s += 4 + n
+        s = _align(s, 4)
+        count = _U32.unpack_from(b, s)[0]
+        s += 4
+        if count > 64:
+            raise T.MessageError(f"{count} joint names")
+        names = []
+        for _ in range(count):
+            s = _align(s, 4)
+            n = _U32.unpack_from(b, s)[0]
+            if n == 0 or s + 4 + n > len(b):
+                raise T.MessageError("bad string")
+            names.append(bytes(b[s + 4:s + 3 + n]).decode("utf-8", "replace"))
+            s += 4 + n
+        arrays = []
+        for _ in range(3):
+            s = _align(s, 4)
+            count = _U32.unpack_from(b, s)[0]
+            s += 4
+            if count:
+                if count > 64:
+                    raise T.MessageError(f"{count} values")
+                s = _align(s, 8)
+                arrays.append(struct.unpack_from(f"<{count}d", b, s))
+                s += 8 * count
+            else:
+                arrays.append(())
+        if s > len(b):
+            raise T.MessageError("truncated")
+    except (struct.error, IndexError, ValueError) as exc:
+        raise T.MessageError(f"malformed CDR: {exc}") from None
+    return sec * 1_000_000_000 + nsec, names, arrays[0], arrays[1], arrays[2]
+
+
+def cdr_end(raw: bytes) -> int:
+    """Length of a serialized JointState without trailing bytes."""
+    b = raw[4:]
+    s = 8
+    s += 4 + _U32.unpack_from(b, s)[0]
+    s = _align(s, 4)
+    count = _U32.unpack_from(b, s)[0]
+    s += 4
+    for _ in range(count):
+        s = _align(s, 4)
+        s += 4 + _U32.unpack_from(b, s)[0]
+    for _ in range(3):
+        s = _align(s, 4)
+        count = _U32.unpack_from(b, s)[0]
+        s += 4
+        if count:
+            s = _align(s, 8) + 8 * count
+    return 4 + s
+
+
+def _named_raw(names, values, name: str, field: str, topic: str) -> float:
+    if name not in names or len(values) != len(names):
+        raise T.MessageError(f"{topic}: expected joint {name!r} with {field} "
+                             f"(names {list(names)}, {len(values)} {field} values)")
+    return float(values[names.index(name)])
+
+
+def _decode_fallback(raw: bytes):
+    from rclpy.serialization import deserialize_message
+    try:
+        m = deserialize_message(raw, JointState)
+    except Exception as exc:   # noqa: BLE001
+        raise T.MessageError(f"cannot deserialize: {exc}") from None
+    return (T.stamp_ns(m.header.stamp), list(m.name), tuple(m.position), tuple(m.velocity),
+            tuple(m.effort))
+
+
+def decode_joint_state(raw: bytes):
+    try:
+        return parse_joint_state_cdr(raw)
+    except T.MessageError:
+        return _decode_fallback(raw)
+
+
+def parse_joint_states_raw(raw: bytes):
+    """topics.parse_joint_states for serialized bytes: (stamp_ns, w_m, w_l, th_m, th_l)."""
+    s, names, pos, vel, _eff = decode_joint_state(raw)
+    J = T.JOINT_STATES
+    vals = (_named_raw(names, vel, "motor", "velocity", J), _named_raw(names, vel, "load", "velocity", J),
+            _named_raw(names, pos, "motor", "position", J), _named_raw(names, pos, "load", "position", J))
+    for v, what in zip(vals, ("w_m", "w_l", "th_m", "th_l")):
+        T.finite(v, f"{J} {what}")
+    return (s,) + vals
+
+
+def parse_motor_torque_command_raw(raw: bytes):
+    """topics.parse_motor_torque_command for serialized bytes: (stamp_ns, T_m)."""
+    s, names, _pos, _vel, eff = decode_joint_state(raw)
+    M = T.MOTOR_TORQUE_COMMAND
+    return s, T.finite(_named_raw(names, eff, "motor", "effort", M), f"{M} T_m")
+
+
 # ---------------------------------------------------------------------------- statistics
 class Samples:
-    """A bounded ring of float samples with mean/percentiles (latency, compute time)."""
+    """A bounded ring of float samples: count, mean, max always; median and p99 on request
+    (``summary(full=True)``, which sorts the ring: for final reports, not for the hot path)."""
 
-    __slots__ = ("_buf", "_n", "_cap", "max")
+    __slots__ = ("_buf", "_n", "_cap", "max", "_sum")
 
-    def __init__(self, capacity: int = 200_000):
+    def __init__(self, capacity: int = 100_000):
         self._buf = [0.0] * capacity
         self._cap = capacity
         self._n = 0
+        self._sum = 0.0
         self.max = 0.0
 
     def add(self, v: float) -> None:
         self._buf[self._n % self._cap] = v
         self._n += 1
+        self._sum += v
         if v > self.max:
             self.max = v
 
     def __len__(self) -> int:
         return min(self._n, self._cap)
 
-    def summary(self, scale: float = 1.0) -> dict:
+    def summary(self, scale: float = 1.0, full: bool = True) -> dict:
         n = len(self)
         if n == 0:
             return {"n": 0}
-        data = sorted(self._buf[:n])
+        out = {"n": self._n, "mean": self._sum / self._n * scale, "max": self.max * scale}
+        if full:
+            data = sorted(self._buf[:n])
+            out["median"] = data[(n - 1) // 2] * scale
+            out["p99"] = data[min(n - 1, int(round(0.99 * (n - 1))))] * scale
+        return out
 
-        def q(p):
-            return data[min(n - 1, int(round(p * (n - 1))))] * scale
-        return {"n": self._n, "mean": sum(data) / n * scale, "median": q(0.5), "p99": q(0.99),
-                "max": self.max * scale}
+
+class Throttle:
+    """At most one event per ``period`` seconds of wall time, per key (cheap, unlike rclpy's
+    throttled logging, which inspects the caller's frame on every call)."""
+
+    __slots__ = ("period", "_last")
+
+    def __init__(self, period: float = 1.0):
+        self.period = period
+        self._last: dict = {}
+
+    def __call__(self, key) -> bool:
+        now = time.monotonic()
+        if now - self._last.get(key, -1e18) >= self.period:
+            self._last[key] = now
+            return True
+        return False
 
 
 class TickStats:
@@ -344,7 +525,7 @@ class TickStats:
         self.ticks = 0
         self.missed = 0
         self.late = 0
-        self.late_ns = Samples(100_000)
+        self.late_ns = Samples(10_000)
         self._late_thr = late_fraction * period_ns
 
     def start(self, t0_ns: int) -> None:
@@ -370,10 +551,14 @@ class TickStats:
         self.ticks += 1
         return j
 
-    def summary(self) -> dict:
+    def summary(self, now_ns: int | None = None) -> dict:
         periods = max(self.last + 1, 1)
-        return {"ticks": self.ticks, "periods": periods, "missed": self.missed, "late": self.late,
-                "missed_share": self.missed / periods, "late_share": self.late / periods}
+        out = {"ticks": self.ticks, "periods": periods, "missed": self.missed, "late": self.late,
+               "missed_share": self.missed / periods, "late_share": self.late / periods}
+        if self.t0 is not None:
+            now_ns = time.monotonic_ns() if now_ns is None else now_ns
+            out["rate"] = self.ticks / max((now_ns - self.t0) * 1e-9, 1e-9)
+        return out
 
 
 # ---------------------------------------------------------------------------- diagnostics

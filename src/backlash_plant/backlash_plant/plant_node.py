@@ -22,7 +22,9 @@ published -> command for it received) is measured in both modes.
 """
 from __future__ import annotations
 
+import json
 import math
+import struct
 import time
 
 import numpy as np
@@ -33,9 +35,10 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from . import topics as T
-from .node_common import (CLOCK_MODES, PROFILE_HORIZON, NodeConfigError, P, ProfileSync, Samples,
-                          Schedule, TickStats, declare_parameters, diag_array, diag_status, flatten,
-                          horizon_qos, load_scenario_param, run_node)
+from .node_common import (CLOCK_MODES, PROFILE_HORIZON, CdrTemplate, NodeConfigError, P, ProfileSync,
+                          Samples, Schedule, Throttle, TickStats, declare_parameters, diag_array, diag_status,
+                          flatten, horizon_qos, load_scenario_param, parse_motor_torque_command_raw,
+                          run_node)
 from .params import SAMPLE_PERIOD, PlantParams
 from .plant import BacklashPlant
 from .validation import ConfigError
@@ -68,7 +71,8 @@ PARAMS = (
     P("max_load_torque", 100.0, "/load_torque values with |T_l| above this are refused", unit="N m",
       gt=0.0, le=1e6),
     P("wait_for_profile", False, "sim clock: use T_l(t_k) only once /profile_horizon proves every "
-      "/load_torque message up to t_k has arrived (deterministic; needs profile_node)"),
+      "/load_torque message up to t_k has arrived (deterministic; needs profile_node); wall clock: "
+      "only the start waits for the profile"),
     P("wait_for_subscribers", 0, "publish sample 0 only once /joint_states has this many matched "
       "subscriptions (and /motor_torque_command a publisher)", ge=0, le=1000),
     P("start_delay", 0.0, "extra wall time to wait after the start conditions hold", unit="s",
@@ -159,6 +163,11 @@ class PlantNode(Node):
         self._wait_since = 0
         self._last_resend = 0
         self._start_ok_since = None
+        self._t_start = self._t_done = 0.0
+        self._throttle = Throttle(1.0)          # log lines
+        self._throttle_diag = Throttle(0.1)     # /diagnostics on watchdog transitions
+        self._cpu_start = self._cpu_done = 0.0
+        self._dropped = 0               # wall clock: periods dropped from the plant's timeline
         self._diag_every = max(1, int(round(p["diagnostics_period"] / period)))
 
         # ---------------------------------------------------------------- topics
@@ -168,14 +177,16 @@ class PlantNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, T.DIAGNOSTICS, T.qos(T.DIAGNOSTICS))
         self.pub_clock = (self.create_publisher(ClockMsg, T.CLOCK, T.qos(T.CLOCK)) if self.sim else None)
         self.sub_cmd = self.create_subscription(JointState, T.MOTOR_TORQUE_COMMAND, self._on_command,
-                                                T.qos(T.MOTOR_TORQUE_COMMAND))
+                                                T.qos(T.MOTOR_TORQUE_COMMAND), raw=True)
         self.create_subscription(JointState, T.LOAD_TORQUE, self._on_load, T.qos(T.LOAD_TORQUE))
         if self.wait_profile:
             self.create_subscription(JointState, PROFILE_HORIZON, self._on_horizon, horizon_qos())
-        # preallocated messages (layouts from topics.py), updated in place on the hot path
-        self._m_js = T.joint_states(0, self.plant.state, self.u_init, 0.0)
-        self._m_gear = T.gear_state(0, 0.0, 0.0, 0, 0.0)
-        self._m_clock = T.clock(0)
+        # per-step messages: serialized topics.py layouts patched in place (node_common.CdrTemplate)
+        self._t_js = CdrTemplate(T.joint_states(0, np.zeros(5), 0.0, 0.0),
+                                 [("position", 0), ("position", 1), ("velocity", 0), ("velocity", 1),
+                                  ("effort", 0), ("effort", 1)])
+        self._t_gear = CdrTemplate(T.gear_state(0, 0.0, 0.0, 0, 0.0), [("position", i) for i in range(4)])
+        self._t_clock = _ClockTemplate()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         # one timer for start-up, resend and the sim watchdog (cheap: <= 100 Hz)
         tick = min(0.02, p["resend_period"] / 2,
@@ -193,39 +204,19 @@ class PlantNode(Node):
     def _publish_sample(self) -> None:
         """Publish the current sample k (state, gear, events of the last interval, clock)."""
         ns = self.t_ns
-        sec, nsec = divmod(ns, 1_000_000_000)
-        x = self.plant.state
-        m = self._m_js
-        m.header.stamp.sec = sec
-        m.header.stamp.nanosec = nsec
-        pos, vel = m.position, m.velocity
-        pos[0] = x[2]
-        pos[1] = x[3]
-        vel[0] = x[0]
-        vel[1] = x[1]
-        # effort = torques that acted over the interval ending here (sample 0: u_init, T_l(0))
-        m.effort[0] = self._eff_m
-        m.effort[1] = self._eff_l
+        plant = self.plant
+        x = plant.state
         self._pub_wall[ns] = time.monotonic_ns()
-        self.pub_js.publish(m)
-        g = self._m_gear
-        g.header.stamp.sec = sec
-        g.header.stamp.nanosec = nsec
-        gp = g.position
-        gp[0] = x[2] - x[3]
-        gp[1] = x[4]
-        gp[2] = float(self.plant.mode_code)
-        gp[3] = self.plant.gear_torque
-        self.pub_gear.publish(g)
+        # effort = torques that acted over the interval ending here (sample 0: u_init, T_l(0))
+        self.pub_js.publish(self._t_js.pack(ns, x[2], x[3], x[0], x[1], self._eff_m, self._eff_l))
+        self.pub_gear.publish(self._t_gear.pack(ns, x[2] - x[3], x[4], float(plant.mode_code),
+                                                plant.gear_torque))
         if self.events_pending:
             self.pub_events.publish(T.gear_events(ns, self.events_pending))
             self.n["events"] += len(self.events_pending)
             self.events_pending = []
         if self.pub_clock is not None:
-            c = self._m_clock
-            c.clock.sec = sec
-            c.clock.nanosec = nsec
-            self.pub_clock.publish(c)
+            self.pub_clock.publish(self._t_clock.pack(ns))
         if len(self._pub_wall) > 64:
             for s in [s for s in self._pub_wall if s < ns - 32 * self.period_ns]:
                 del self._pub_wall[s]
@@ -241,6 +232,8 @@ class PlantNode(Node):
 
     def _start(self) -> None:
         self.started = True
+        self._t_start = time.monotonic()
+        self._cpu_start = time.process_time()
         self._eff_m = self.u_init
         self._eff_l = self.load.value_at(0)
         now = time.monotonic_ns()
@@ -257,10 +250,6 @@ class PlantNode(Node):
             return
         now = time.monotonic_ns()
         if not self.started:
-            self.get_logger().debug(f"start? subscribers={self.pub_js.get_subscription_count()} "
-                                    f"command publishers={self.sub_cmd.get_publisher_count()} "
-                                    f"horizon={self.sync.horizon} load={self.load.latest}",
-                                    throttle_duration_sec=0.2)
             if self._start_conditions():
                 if self._start_ok_since is None:
                     self._start_ok_since = now
@@ -291,10 +280,10 @@ class PlantNode(Node):
             self._advance(*self._held_torque(), on_time=False)
 
     # ================================================================ inputs
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, raw: bytes) -> None:
         recv = time.monotonic_ns()
         try:
-            s, u = T.parse_motor_torque_command(msg)
+            s, u = parse_motor_torque_command_raw(raw)
         except T.MessageError as exc:
             self._reject("rejected_commands", f"command refused: {exc}")
             return
@@ -351,7 +340,8 @@ class PlantNode(Node):
 
     def _reject(self, counter: str, text: str) -> None:
         self.n[counter] += 1
-        self.get_logger().warning(text, throttle_duration_sec=1.0)
+        if self._throttle(counter):
+            self.get_logger().warning(f"{text} ({self.n[counter]} so far)")
 
     # ================================================================ stepping
     def _held_torque(self):
@@ -395,7 +385,7 @@ class PlantNode(Node):
         if publish:
             self._publish_sample()
         if self.k % self._diag_every == 0:
-            self.publish_diagnostics()
+            self.publish_diagnostics(full=False)
         if self.steps and self.k >= self.steps:
             if not publish:
                 self._publish_sample()
@@ -405,15 +395,20 @@ class PlantNode(Node):
         if kind == "zero" and not self.watchdog_active and self.got_command:
             self.watchdog_active = True
             self.n["watchdog_trips"] += 1
-            age = (self.t_ns - self.cmd_stamp) * 1e-9
-            self.get_logger().warning(
-                f"watchdog: no valid command for {age * 1e6:.0f} us (> command_timeout = "
-                f"{self.timeout_ns * 1e-3:.0f} us) at t = {self.t_ns * 1e-9:.6f} s: applying zero torque")
-            self.publish_diagnostics()
+            if self._throttle("watchdog"):
+                age = (self.t_ns - self.cmd_stamp) * 1e-9
+                self.get_logger().warning(
+                    f"watchdog: no valid command for {age * 1e6:.0f} us (> command_timeout = "
+                    f"{self.timeout_ns * 1e-3:.0f} us) at t = {self.t_ns * 1e-9:.6f} s: applying zero "
+                    f"torque ({self.n['watchdog_trips']} trips so far)")
+            if self._throttle_diag("watchdog"):
+                self.publish_diagnostics(full=False)
         elif kind == "command" and self.watchdog_active:
             self.watchdog_active = False
-            self.get_logger().info(f"watchdog: commands are back at t = {self.t_ns * 1e-9:.6f} s")
-            self.publish_diagnostics()
+            if self._throttle("watchdog_back"):
+                self.get_logger().info(f"watchdog: commands are back at t = {self.t_ns * 1e-9:.6f} s")
+            if self._throttle_diag("watchdog_back"):
+                self.publish_diagnostics(full=False)
 
     def _wall_tick(self) -> None:
         """Wall clock: advance to the sample of this tick with the held command."""
@@ -421,18 +416,16 @@ class PlantNode(Node):
             return
         now = time.monotonic_ns()
         j = self.ticks.tick(now)
-        todo = j - self.k
+        todo = j - self._dropped - self.k
         if todo <= 0:
             return
         if todo > 1:
             self.n["missed_periods"] += todo - 1
         mc = self.cfg["max_catchup"]
         if todo > mc:
-            dropped = todo - mc
-            self.n["dropped_periods"] += dropped
-            # shift the timeline: those periods never happened for the plant
-            self.ticks.t0 += dropped * self.period_ns
-            self.ticks.last -= dropped
+            # hopelessly late: those periods never happen for the plant (its time falls behind)
+            self._dropped += todo - mc
+            self.n["dropped_periods"] += todo - mc
             todo = mc
         for i in range(todo):
             if self.t_ns - self.cmd_stamp <= self.timeout_ns:
@@ -446,6 +439,8 @@ class PlantNode(Node):
 
     def _finish(self) -> None:
         self.done = True
+        self._t_done = time.monotonic()
+        self._cpu_done = time.process_time()
         self.finished = bool(self.cfg["exit_when_done"])
         if self._wall_timer is not None:
             self._wall_timer.cancel()
@@ -453,19 +448,26 @@ class PlantNode(Node):
         self.publish_diagnostics()
 
     # ================================================================ reporting
-    def stats(self) -> dict:
+    def stats(self, full: bool = True) -> dict:
+        """Counters and timings; ``full`` adds medians and p99 (sorts the sample rings)."""
         out = dict(self.n)
         out["sample"] = self.k
         out["t"] = self.t_ns * 1e-9
         out["watchdog_active"] = self.watchdog_active
-        out.update(flatten("latency_", self.latency.summary()))
-        out.update(flatten("step_time_", self.step_time.summary()))
+        if self.started:
+            run = (self._t_done if self.done else time.monotonic()) - self._t_start
+            out["run_wall_time"] = run
+            out["steps_per_second"] = self.n["steps"] / run if run > 0 else 0.0
+            cpu = (self._cpu_done if self.done else time.process_time()) - self._cpu_start
+            out["cpu_per_step"] = cpu / self.n["steps"] if self.n["steps"] else 0.0
+        out.update(flatten("latency_", self.latency.summary(full=full)))
+        out.update(flatten("step_time_", self.step_time.summary(full=full)))
         if not self.sim:
             out.update(flatten("tick_", self.ticks.summary()))
         return out
 
-    def publish_diagnostics(self) -> None:
-        st = self.stats()
+    def publish_diagnostics(self, full: bool = True) -> None:
+        st = self.stats(full)
         level = DiagnosticStatus.WARN if self.watchdog_active or st["rejected_commands"] else DiagnosticStatus.OK
         msg = ("watchdog: zero torque (no command)" if self.watchdog_active else
                "done" if self.done else "running" if self.started else "waiting to start")
@@ -478,6 +480,19 @@ class PlantNode(Node):
         keys = ("sample", "steps", "commands", "rejected_commands", "stale_commands", "watchdog_trips",
                 "zero_torque_steps", "late_commands", "missed_periods", "latency_median", "latency_p99")
         self.get_logger().info("summary: " + ", ".join(f"{k}={st.get(k)}" for k in keys))
+        self.get_logger().info("stats " + json.dumps(st))
+
+
+class _ClockTemplate:
+    """rosgraph_msgs/Clock as CDR bytes: encapsulation header, sec, nanosec."""
+
+    def __init__(self):
+        from rclpy.serialization import serialize_message
+        self.buf = bytearray(serialize_message(T.clock(0))[:12])
+
+    def pack(self, ns: int) -> bytes:
+        struct.pack_into("<iI", self.buf, 4, *divmod(ns, 1_000_000_000))
+        return bytes(self.buf)
 
 
 def _yaml_fields(path: str) -> dict:
