@@ -1,0 +1,244 @@
+"""``backlash run``: the nodes as processes plus the recorder; the bag equals ``backlash sim``;
+metrics printed (one JSON object with --json); bounded in time; no orphan process ever (SIGINT
+midway, a crashed child, a timeout); bad arguments refused."""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from backlash_tools.metrics import compute_metrics
+from backlash_tools.recording import read_trace
+from backlash_tools.scenario import load_scenario
+from backlash_tools.sim import simulate
+
+from nodes_support import marked_env, run_cli, stack_processes, write_scenario
+
+#: metrics that depend on wall time, not on the trajectory
+WALL_KEYS = {"real_time_factor", "wall_time", "bag", "total_wall_time", "steps_per_second", "clock",
+             "samples", "steps", "plant", "controller", "label"}
+
+
+def read_bag(path):
+    """(states by stamp, gear by stamp, commands by stamp) with rosbags, an independent reader."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    js, gs, cmd, cs = {}, {}, {}, {}
+    with Reader(path) as r:
+        for conn, _t, raw in r.messages():
+            if conn.topic not in ("/joint_states", "/gear_state", "/motor_torque_command", "/controller_state"):
+                continue
+            m = ts.deserialize_cdr(raw, conn.msgtype)
+            s = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+            {"/joint_states": js, "/gear_state": gs, "/motor_torque_command": cmd,
+             "/controller_state": cs}[conn.topic].setdefault(s, []).append(m)
+    return js, gs, cmd, cs
+
+
+def assert_bag_equals_sim(bag, res, atol=1e-9):
+    js, gs, cmd, cs = read_bag(bag)
+    n = len(res.T_m)
+    pns = res.scenario.period_ns
+    assert sorted(js) == [k * pns for k in range(n + 1)], "missing or extra samples"
+    assert sorted(cmd) == [k * pns for k in range(n)]
+    X = np.array([[js[s][0].velocity[0], js[s][0].velocity[1], js[s][0].position[0], js[s][0].position[1],
+                   gs[s][0].position[1]] for s in sorted(js)])
+    U = np.array([cmd[s][0].effort[0] for s in sorted(cmd)])
+    E = np.array([js[s][0].effort for s in sorted(js)])
+    np.testing.assert_allclose(X, res.x, rtol=0, atol=atol)
+    np.testing.assert_allclose(U, res.T_m, rtol=0, atol=atol)
+    np.testing.assert_allclose(E[1:, 0], res.T_m, rtol=0, atol=atol)
+    np.testing.assert_allclose(E[1:, 1], res.T_l[:-1], rtol=0, atol=atol)
+    np.testing.assert_array_equal([cs[s][0].position[0] for s in sorted(cs)], res.ctrl_mode)
+    # duplicates (resent samples) would have to be identical
+    for d in (js, cmd):
+        for s, ms in d.items():
+            assert all(list(m.effort) == list(ms[0].effort) for m in ms), s
+
+
+def same_metrics(a, b):
+    keys = (set(a) | set(b)) - WALL_KEYS
+    bad = {}
+    for k in keys:
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, float) and isinstance(vb, float) and math.isnan(va) and math.isnan(vb):
+            continue
+        if va != vb:
+            bad[k] = (va, vb)
+    return bad
+
+
+@pytest.mark.parametrize("kind", ["pi", "mpc"])
+def test_run_sim_clock_equals_backlash_sim(kind, tmp_path):
+    path = write_scenario(tmp_path / "short.yaml", duration=0.06)
+    out = tmp_path / "bag"
+    marker = f"eq-{kind}-{os.getpid()}-{time.monotonic_ns()}"
+    p = run_cli(["run", str(path), "--controller", kind, "--out", str(out), "--json"], env=marked_env(marker))
+    assert p.returncode == 0, p.stderr[-3000:]
+    lines = [ln for ln in p.stdout.splitlines() if ln.strip()]
+    assert len(lines) == 1, p.stdout
+    metrics = json.loads(lines[0])
+    res = simulate(load_scenario(path), kind)
+    assert_bag_equals_sim(out, res)
+    sim_metrics = compute_metrics(res.trace())
+    assert not same_metrics(metrics, sim_metrics), same_metrics(metrics, sim_metrics)
+    assert metrics["samples"] == len(res.T_m) + 1 and metrics["clock"] == "sim"
+    assert metrics["plant"]["watchdog_trips"] == 0 and metrics["plant"]["zero_torque_steps"] == 0
+    assert metrics["controller"]["samples"] == len(res.T_m)
+    assert not same_metrics(compute_metrics(read_trace(out)), metrics)     # backlash analyze agrees
+    assert not stack_processes(marker)
+
+
+def test_run_text_output(tmp_path):
+    path = write_scenario(tmp_path / "short.yaml", duration=0.02)
+    p = run_cli(["run", str(path), "--controller", "pi", "--out", str(tmp_path / "bag")])
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "impacts" in p.stdout and "pi" in p.stdout and "samples" in p.stdout
+
+
+def test_run_wall_clock(tmp_path):
+    path = write_scenario(tmp_path / "short.yaml", duration=0.2)
+    out = tmp_path / "bag"
+    p = run_cli(["run", str(path), "--controller", "pi", "--clock", "wall", "--out", str(out), "--json"])
+    assert p.returncode == 0, p.stderr[-3000:]
+    m = json.loads(p.stdout)
+    assert m["clock"] == "wall" and m["steps"] == 800
+    for k in ("missed_periods", "late_commands", "latency_median", "latency_p99", "tick_missed_share"):
+        assert k in m["plant"], k
+    assert m["samples"] >= 2
+
+
+def _wait_for(pred, timeout):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def _popen_run(args, marker):
+    return subprocess.Popen([sys.executable, "-m", "backlash_tools.cli", "run"] + args, env=marked_env(marker),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+
+
+def _reap(p, timeout=60):
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        out, err = p.communicate()
+        raise AssertionError("backlash run did not end: " + err.decode()[-2000:])
+    return p.returncode, out.decode(), err.decode()
+
+
+def _plant_running(marker):
+    return any("plant_node" in cmd for _, cmd in stack_processes(marker))
+
+
+def test_sigint_midway_leaves_no_node(tmp_path):
+    marker = f"sigint-{os.getpid()}-{time.monotonic_ns()}"
+    out = tmp_path / "bag"
+    p = _popen_run(["paper_fig3", "--controller", "mpc", "--out", str(out)], marker)
+    try:
+        assert _wait_for(lambda: _plant_running(marker), 90), "the plant never started"
+        time.sleep(1.0)                     # midway: nodes up, the plant stepping or about to
+        assert p.poll() is None, "the run ended before the signal"
+        os.kill(p.pid, signal.SIGINT)
+        rc, _out, err = _reap(p, 60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    assert rc == 130, err[-2000:]
+    assert _wait_for(lambda: not stack_processes(marker), 10), stack_processes(marker)
+    # the recorder was stopped with SIGINT: the bag is complete (readable without recovery)
+    from backlash_tools.bag import BagReader
+    BagReader(out)
+
+
+def test_sigterm_midway_leaves_no_node(tmp_path):
+    marker = f"sigterm-{os.getpid()}-{time.monotonic_ns()}"
+    p = _popen_run(["paper_fig3", "--controller", "pi", "--out", str(tmp_path / "bag")], marker)
+    try:
+        assert _wait_for(lambda: len(stack_processes(marker)) >= 3, 90)
+        os.kill(p.pid, signal.SIGTERM)
+        rc, _out, err = _reap(p, 60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    assert rc == 130, err[-2000:]
+    assert _wait_for(lambda: not stack_processes(marker), 10), stack_processes(marker)
+
+
+def test_crashed_child_ends_the_run_cleanly(tmp_path):
+    marker = f"crash-{os.getpid()}-{time.monotonic_ns()}"
+    p = _popen_run(["paper_fig3", "--controller", "mpc", "--out", str(tmp_path / "bag")], marker)
+    try:
+        assert _wait_for(lambda: any("mpc_node" in c for _, c in stack_processes(marker)), 90)
+        (pid,) = [pid for pid, c in stack_processes(marker) if "mpc_node" in c]
+        time.sleep(0.5)
+        os.kill(pid, signal.SIGKILL)
+        rc, _out, err = _reap(p, 60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    assert rc == 1, err[-2000:]
+    assert "mpc exited with status -9" in err, err[-2000:]
+    assert _wait_for(lambda: not stack_processes(marker), 10), stack_processes(marker)
+
+
+def test_killed_orchestrator_leaves_no_node(tmp_path):
+    """Even a SIGKILL of `backlash run` itself: the nodes get SIGTERM (PR_SET_PDEATHSIG)."""
+    marker = f"kill9-{os.getpid()}-{time.monotonic_ns()}"
+    p = _popen_run(["paper_fig3", "--controller", "pi", "--out", str(tmp_path / "bag")], marker)
+    try:
+        assert _wait_for(lambda: len(stack_processes(marker)) >= 3, 90)
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait(timeout=10)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    ok = _wait_for(lambda: not stack_processes(marker), 15)
+    for pid, _ in stack_processes(marker):      # clean up whatever is left before failing
+        os.kill(pid, signal.SIGKILL)
+    assert ok, "nodes outlived a killed orchestrator"
+
+
+def test_timeout_bounds_the_run(tmp_path):
+    marker = f"timeout-{os.getpid()}-{time.monotonic_ns()}"
+    p = _popen_run(["paper_fig3", "--controller", "mpc", "--out", str(tmp_path / "bag"), "--timeout", "3"], marker)
+    t0 = time.monotonic()
+    rc, _out, err = _reap(p, 90)
+    assert rc == 1 and "timed out" in err, err[-2000:]
+    assert time.monotonic() - t0 < 40
+    assert _wait_for(lambda: not stack_processes(marker), 10), stack_processes(marker)
+
+
+@pytest.mark.parametrize("args,text", [
+    (["no_such_scenario", "--controller", "pi"], "no such file"),
+    (["paper_fig3", "--controller", "pi", "--solver", "osqp"], "--solver applies to the MPC only"),
+    (["paper_fig3", "--controller", "pi", "--config", "fancy"], "fancy"),
+    (["paper_fig3", "--controller", "pi", "--timeout", "-1"], "--timeout"),
+])
+def test_bad_arguments(args, text, tmp_path):
+    p = run_cli(["run"] + args + ["--out", str(tmp_path / "bag")], timeout=60)
+    assert p.returncode == 2, p.stderr
+    assert text in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
+def test_existing_output_refused(tmp_path):
+    out = tmp_path / "bag"
+    out.mkdir()
+    (out / "x").write_text("x")
+    p = run_cli(["run", "paper_fig3", "--controller", "pi", "--out", str(out)], timeout=60)
+    assert p.returncode == 2 and "--out" in p.stderr
