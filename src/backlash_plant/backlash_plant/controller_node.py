@@ -39,7 +39,7 @@ from sensor_msgs.msg import JointState
 from . import topics as T
 from .node_common import (CLOCK_MODES, PROFILE_HORIZON, CdrTemplate, NodeConfigError, P, ProfileSync,
                           Samples, Schedule, Throttle, TickStats, declare_parameters, diag_array, diag_status,
-                          flatten, horizon_qos, load_scenario_param, parse_joint_states_raw)
+                          flatten, horizon_qos, load_scenario_param, parse_joint_states_raw, wait_acked)
 from .params import SAMPLE_PERIOD
 
 COMMON_PARAMS = (
@@ -65,6 +65,8 @@ COMMON_PARAMS = (
       "limits; this guards the actuator)", unit="N m", gt=0.0, le=1e9),
     P("diagnostics_period", 1.0, "period of the /diagnostics summary (on the node's clock: simulated "
       "time with the sim clock)", unit="s", gt=0.0, le=3600.0),
+    P("ack_timeout", 2.0, "at exit, wait at most this long (wall time) for every reader to acknowledge "
+      "the commands sent", unit="s", ge=0.0, le=60.0),
 )
 
 
@@ -324,6 +326,8 @@ class ControllerNode(Node):
 
     def on_stop(self, reason: str = "") -> None:
         self.publish_diagnostics(full=True)
+        if not wait_acked([self.pub_cmd, self.pub_state, self.pub_diag], self.cfg["ack_timeout"]):
+            self.get_logger().warning("some readers did not acknowledge every command before exit")
         st = self.stats()
         keys = ("samples", "fallback_count", "rejected_states", "repeated_states", "bad_outputs",
                 "compute_time_median", "compute_time_p99", "tick_missed", "tick_late", "stale_ticks")

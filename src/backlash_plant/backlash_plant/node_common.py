@@ -561,6 +561,22 @@ class TickStats:
         return out
 
 
+def wait_acked(publishers, timeout: float) -> bool:
+    """Wait (bounded) until every reliable reader acknowledged what ``publishers`` sent: a node
+    that exits with unacknowledged samples takes them with it (a recorder that missed one and
+    waits for its repair would lose the rest of the run)."""
+    from rclpy.duration import Duration
+    t_end = time.monotonic() + timeout
+    ok = True
+    for pub in publishers:
+        left = max(0.0, t_end - time.monotonic())
+        try:
+            ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+        except Exception:   # noqa: BLE001 - a destroyed publisher, a shut-down context
+            ok = False
+    return ok
+
+
 # ---------------------------------------------------------------------------- diagnostics
 def diag_status(name: str, hardware_id: str, values: dict, level=DiagnosticStatus.OK,
                 message: str = "") -> DiagnosticStatus:

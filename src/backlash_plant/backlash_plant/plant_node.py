@@ -31,6 +31,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
@@ -38,7 +39,7 @@ from . import topics as T
 from .node_common import (CLOCK_MODES, PROFILE_HORIZON, CdrTemplate, NodeConfigError, P, ProfileSync,
                           Samples, Schedule, Throttle, TickStats, declare_parameters, diag_array, diag_status,
                           flatten, horizon_qos, load_scenario_param, parse_motor_torque_command_raw,
-                          run_node)
+                          run_node, wait_acked)
 from .params import SAMPLE_PERIOD, PlantParams
 from .plant import BacklashPlant
 from .validation import ConfigError
@@ -78,6 +79,8 @@ PARAMS = (
     P("start_delay", 0.0, "extra wall time to wait after the start conditions hold", unit="s",
       ge=0.0, le=60.0),
     P("exit_when_done", False, "exit the process once the last step is done"),
+    P("ack_timeout", 2.0, "at exit, wait at most this long (wall time) for every reader to acknowledge "
+      "the samples sent (a recorder must not lose the end of a run)", unit="s", ge=0.0, le=60.0),
     P("max_catchup", 40, "wall clock: at most this many steps in one late tick; older missed periods "
       "are dropped from the timeline (counted)", ge=1, le=100000),
     P("diagnostics_period", 1.0, "period of the /diagnostics summary (simulated time on the sim clock)",
@@ -187,6 +190,15 @@ class PlantNode(Node):
                                   ("effort", 0), ("effort", 1)])
         self._t_gear = CdrTemplate(T.gear_state(0, 0.0, 0.0, 0, 0.0), [("position", i) for i in range(4)])
         self._t_clock = _ClockTemplate()
+        self._ros_clock = None
+        if self.sim and not self.get_parameter("use_sim_time").value:
+            # the node's own clock is the simulated time it publishes on /clock
+            try:
+                self.get_clock()._set_ros_time_is_active(True)
+                self._ros_clock = self.get_clock()
+                self._ros_clock.set_ros_time_override(Time(nanoseconds=0))
+            except AttributeError:   # pragma: no cover - other rclpy versions
+                self._ros_clock = None
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         # one timer for start-up, resend and the sim watchdog (cheap: <= 100 Hz)
         tick = min(0.02, p["resend_period"] / 2,
@@ -217,6 +229,8 @@ class PlantNode(Node):
             self.events_pending = []
         if self.pub_clock is not None:
             self.pub_clock.publish(self._t_clock.pack(ns))
+            if self._ros_clock is not None:
+                self._ros_clock.set_ros_time_override(Time(nanoseconds=ns))
         if len(self._pub_wall) > 64:
             for s in [s for s in self._pub_wall if s < ns - 32 * self.period_ns]:
                 del self._pub_wall[s]
@@ -476,6 +490,9 @@ class PlantNode(Node):
 
     def on_stop(self, reason: str = "") -> None:
         self.publish_diagnostics()
+        if not wait_acked([self.pub_js, self.pub_gear, self.pub_events, self.pub_diag]
+                          + ([self.pub_clock] if self.pub_clock is not None else []), self.cfg["ack_timeout"]):
+            self.get_logger().warning("some readers did not acknowledge every sample before exit")
         st = self.stats()
         keys = ("sample", "steps", "commands", "rejected_commands", "stale_commands", "watchdog_trips",
                 "zero_torque_steps", "late_commands", "missed_periods", "latency_median", "latency_p99")

@@ -33,7 +33,7 @@ from sensor_msgs.msg import JointState
 from backlash_plant import topics as T
 from backlash_plant.node_common import (CLOCK_MODES, FOREVER_NS, PROFILE_HORIZON, NodeConfigError, P,
                                         declare_parameters, horizon_message, horizon_qos,
-                                        load_scenario_param, run_node)
+                                        load_scenario_param, run_node, wait_acked)
 from backlash_plant.params import SAMPLE_PERIOD
 
 NODE_NAME = "profile"
@@ -191,6 +191,7 @@ class ProfileNode(Node):
             self._publish_until(t)
 
     def on_stop(self, reason: str = "") -> None:
+        wait_acked([self.pub_ref, self.pub_tl, self.pub_h], 2.0)
         self.get_logger().info(f"published {self.n_pub['ref']}/{len(self.ref)} speed-reference and "
                                f"{self.n_pub['tl']}/{len(self.tl)} load-torque messages")
 

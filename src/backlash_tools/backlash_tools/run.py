@@ -44,6 +44,28 @@ STOP_WAIT = 5.0           # s a node gets to exit after SIGINT before SIGKILL
 RECORDER_STOP_WAIT = 20.0
 
 
+#: Fast DDS profile for the run's processes (unless FASTRTPS_DEFAULT_PROFILES_FILE is set):
+#: reliable writers heartbeat every 50 ms instead of 3 s, so that a sample a busy reader lost
+#: (a full shared-memory port queue when the two cores are oversubscribed) is repaired at once,
+#: and a late-joining transient-local reader gets its history quickly.
+FASTDDS_PROFILES = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <data_writer profile_name="backlash_writer" is_default_profile="true">
+    <times>
+      <initialHeartbeatDelay><sec>0</sec><nanosec>1000000</nanosec></initialHeartbeatDelay>
+      <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
+      <nackResponseDelay><sec>0</sec><nanosec>1000000</nanosec></nackResponseDelay>
+    </times>
+  </data_writer>
+  <data_reader profile_name="backlash_reader" is_default_profile="true">
+    <times>
+      <heartbeatResponseDelay><sec>0</sec><nanosec>1000000</nanosec></heartbeatResponseDelay>
+    </times>
+  </data_reader>
+</profiles>
+"""
+
+
 class RunError(RuntimeError):
     """The run failed (exit status 1)."""
 
@@ -257,6 +279,10 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
         log_dir = Path(logs)
         log_dir.mkdir(parents=True, exist_ok=True)
     env.setdefault("ROS_LOG_DIR", str(log_dir / "ros"))
+    if not env.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
+        xml = log_dir / "fastdds_profiles.xml"
+        xml.write_text(FASTDDS_PROFILES)
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(xml)
     if timeout is None:
         timeout = 60.0 + (10.0 * scenario.duration if clock == "wall" else 0.005 * scenario.n_steps)
     sc_path = str(Path(scenario.source).resolve()) if scenario.source else None
@@ -426,7 +452,9 @@ def main(argv=None) -> int:
     keep_c = ("samples", "fallback_count", "compute_time_median", "compute_time_p99", "tick_missed_share",
               "tick_late_share", "stale_ticks", "rejected_states")
     metrics["controller"] = {k: ctrl[k] for k in keep_c if k in ctrl}
-    complete = n_samples == n_expected or args.clock == "wall"
+    import numpy as np
+    n_cmd = int(np.isfinite(trace.T_m).sum())
+    complete = args.clock == "wall" or (n_samples == n_expected and n_cmd == scenario.n_steps)
     if args.json:
         json.dump(metrics, sys.stdout)
         sys.stdout.write("\n")
@@ -441,8 +469,8 @@ def main(argv=None) -> int:
         if metrics["controller"]:
             print(f"{args.controller}: " + ", ".join(f"{k}={v}" for k, v in metrics["controller"].items()))
     if not complete:
-        print(f"backlash run: error: the bag has {n_samples} samples of /joint_states, expected {n_expected}",
-              file=sys.stderr)
+        print(f"backlash run: error: incomplete bag: {n_samples} samples of /joint_states (expected "
+              f"{n_expected}), {n_cmd} of /motor_torque_command (expected {scenario.n_steps})", file=sys.stderr)
         return 1
     return 0
 
