@@ -184,14 +184,6 @@ def declare_parameters(node, specs: Sequence[P]) -> dict:
     return out
 
 
-def enable_sim_time(node, clock_mode: str) -> None:
-    """``use_sim_time`` follows ``clock`` (sim -> True) unless it was set explicitly."""
-    from rclpy.parameter import Parameter
-    overrides = getattr(node, "_parameter_overrides", {}) or {}
-    if "use_sim_time" not in overrides and clock_mode == "sim":
-        node.set_parameters([Parameter("use_sim_time", value=True)])
-
-
 def load_scenario_param(path: str):
     """The Scenario of parameter ``scenario`` (file or name in scenarios/), or None if empty."""
     if not path:

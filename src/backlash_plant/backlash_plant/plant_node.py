@@ -23,7 +23,6 @@ published -> command for it received) is measured in both modes.
 from __future__ import annotations
 
 import json
-import math
 import struct
 import time
 
