@@ -44,7 +44,8 @@ from .params import SAMPLE_PERIOD
 
 COMMON_PARAMS = (
     P("clock", "sim", "sim: compute when /joint_states of a sample arrives, matched by stamp (lockstep "
-      "with the plant, use_sim_time); wall: own 4 kHz wall timer, zero-order hold", choices=CLOCK_MODES),
+      "with the plant; the node clock follows the sample stamps, or /clock with use_sim_time:=true); "
+      "wall: own 4 kHz wall timer, zero-order hold", choices=CLOCK_MODES),
     P("scenario", "", "scenario YAML (path, or name of a file in scenarios/): plant parameters for the "
       "model, controller settings, initial torque (controller memory) and number of steps"),
     P("period", SAMPLE_PERIOD, "sampling period tau; must equal the scenario's", unit="s", gt=0.0, le=1.0),
@@ -59,7 +60,7 @@ COMMON_PARAMS = (
     P("default_load_torque", 0.0, "T_l before any /load_torque message", unit="N m"),
     P("max_speed", 1.0e4, "/joint_states speeds and /speed_reference values with a magnitude above "
       "this are refused", unit="rad/s", gt=0.0, le=1e9),
-    P("max_load_torque", 100.0, "/load_torque values with |T_l| above this are refused", unit="N m",
+    P("max_load_torque", 100.0, "/load_torque values whose magnitude exceeds this are refused", unit="N m",
       gt=0.0, le=1e9),
     P("max_torque", 20.0, "commands are clamped to +-max_torque (the core never exceeds its own "
       "limits; this guards the actuator)", unit="N m", gt=0.0, le=1e9),

@@ -66,9 +66,9 @@ PARAMS = (
       "sample before stepping without it (watchdog); 0 = wait forever", unit="s", ge=0.0, le=3600.0),
     P("resend_period", 0.1, "until the first valid command arrives, republish the current sample "
       "this often (wall time)", unit="s", gt=0.0, le=60.0),
-    P("max_torque", 20.0, "commands with |T_m| above this are refused (never applied)", unit="N m",
+    P("max_torque", 20.0, "commands whose magnitude exceeds this are refused (never applied)", unit="N m",
       gt=0.0, le=1e6),
-    P("max_load_torque", 100.0, "/load_torque values with |T_l| above this are refused", unit="N m",
+    P("max_load_torque", 100.0, "/load_torque values whose magnitude exceeds this are refused", unit="N m",
       gt=0.0, le=1e6),
     P("wait_for_profile", False, "sim clock: use T_l(t_k) only once /profile_horizon proves every "
       "/load_torque message up to t_k has arrived (deterministic; needs profile_node); wall clock: "
