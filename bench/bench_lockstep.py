@@ -3,8 +3,9 @@
 Two set-ups, each for PI and MPC (DAQP):
 
 * ``one-process``: plant, controller and profile nodes in this process on one EventsExecutor;
-* ``processes``: each node its own process (``backlash run``'s orchestration), without and
-  with the recorder.
+* ``processes``: each node its own process (``backlash run``'s orchestration), without the
+  recorder, with plant and controller pinned to CPUs 0 and 1 (``--pin-cpus``), and with the
+  recorder.
 
 The figure is the plant's own count: steps done / wall time from sample 0 to the last sample
 (start-up and discovery excluded). Real time is 4000 steps/s (250 us per period).
@@ -82,11 +83,11 @@ def one_process(path: Path, kind: str, domain: int) -> float:
     return st["steps_per_second"]
 
 
-def processes(path: Path, kind: str, domain: int, record: bool, tmp: Path) -> float:
+def processes(path: Path, kind: str, domain: int, record: bool, tmp: Path, pin: bool = False) -> float:
     from backlash_tools.run import run
     from backlash_tools.scenario import load_scenario
     out = tmp / f"bag_{kind}_{time.monotonic_ns()}"
-    facts = run(load_scenario(path), kind, out, domain_id=domain, record=record)
+    facts = run(load_scenario(path), kind, out, domain_id=domain, record=record, pin_cpus=pin)
     return facts["stats"]["plant"]["steps_per_second"]
 
 
@@ -95,13 +96,14 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=4000, help="steps per run (default 4000 = 1 s simulated)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--domain-id", type=int, default=int(os.environ.get("BENCH_DOMAIN_ID", "79")))
-    ap.add_argument("--only", choices=("one", "proc", "rec"), default=None)
+    ap.add_argument("--only", choices=("one", "proc", "pin", "rec"), default=None)
     ap.add_argument("--controllers", default="pi,mpc")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="bench-lockstep-"))
     path = scenario_file(a.steps, tmp)
-    setups = [("one-process", "one"), ("processes", "proc"), ("processes + recorder", "rec")]
+    setups = [("one-process", "one"), ("processes", "proc"), ("processes, pinned CPUs", "pin"),
+              ("processes + recorder", "rec")]
     rows = []
     for kind in a.controllers.split(","):
         for label, key in setups:
@@ -112,7 +114,7 @@ def main(argv=None) -> int:
                 if key == "one":
                     vals.append(one_process(path, kind, a.domain_id))
                 else:
-                    vals.append(processes(path, kind, a.domain_id, key == "rec", tmp))
+                    vals.append(processes(path, kind, a.domain_id, key == "rec", tmp, pin=key == "pin"))
             rows.append({"controller": kind, "setup": label, "steps": a.steps, "runs": vals,
                          "median": statistics.median(vals), "min": min(vals), "max": max(vals)})
             if not a.json:

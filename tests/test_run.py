@@ -216,7 +216,7 @@ def test_killed_orchestrator_leaves_no_node(tmp_path):
 
 def test_timeout_bounds_the_run(tmp_path):
     marker = f"timeout-{os.getpid()}-{time.monotonic_ns()}"
-    p = _popen_run(["paper_fig3", "--controller", "mpc", "--out", str(tmp_path / "bag"), "--timeout", "3"], marker)
+    p = _popen_run(["paper_fig3", "--controller", "mpc", "--out", str(tmp_path / "bag"), "--timeout", "1.5"], marker)
     t0 = time.monotonic()
     rc, _out, err = _reap(p, 90)
     assert rc == 1 and "timed out" in err, err[-2000:]

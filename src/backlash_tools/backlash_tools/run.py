@@ -87,6 +87,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID for the nodes (default: the environment's, else 0)")
     p.add_argument("--logs", default=None, help="keep the nodes' stdout/stderr in this folder")
+    p.add_argument("--pin-cpus", action="store_true",
+                   help="pin the plant to CPU 0 and the controller to CPU 1 (about 10-15 %% more lockstep "
+                        "steps/s on an otherwise idle 2-core machine; worse if those CPUs are busy)")
     p.add_argument("--no-record", action="store_true", help=argparse.SUPPRESS)   # benchmarks
     return p
 
@@ -261,8 +264,16 @@ def _env(domain_id) -> tuple[dict, int]:
     return env, domain_id
 
 
+def _pin(child: "Child", cpu: int) -> None:
+    try:
+        if cpu in os.sched_getaffinity(0):
+            os.sched_setaffinity(child.proc.pid, {cpu})
+    except (AttributeError, OSError):
+        pass
+
+
 def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim", timeout=None,
-        domain_id=None, logs=None, record=True, progress=None) -> dict:
+        domain_id=None, logs=None, record=True, progress=None, pin_cpus=False) -> dict:
     """Run ``scenario`` through the nodes; returns a dict of run facts (steps, wall time, ...)."""
     if solver is not None and controller != "mpc":
         raise ConfigError("--solver applies to the MPC only")
@@ -317,11 +328,14 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
             cparams["config"] = config
         if solver is not None:
             cparams["solver"] = solver
-        orch.start(controller, CONTROLLER_MODULES[controller], cparams)
+        ctrl_child = orch.start(controller, CONTROLLER_MODULES[controller], cparams)
         # wait_for_profile: lockstep on the sim clock; on the wall clock it only delays the start
         plant = orch.start("plant", NODE_MODULES["plant"],
                            dict(common, wait_for_profile=True, wait_for_subscribers=1 + rec,
                                 start_delay=START_DELAY, exit_when_done=True))
+        if pin_cpus:
+            _pin(plant, 0)
+            _pin(ctrl_child, 1)
         n_h = 2 if sim else 1
         rec_topics = ("/motor_torque_command", "/gear_state", "/controller_state", "/speed_reference")
         _wait(lambda: (graph.subscribers("/joint_states") >= 1 + rec
@@ -420,7 +434,7 @@ def main(argv=None) -> int:
     try:
         facts = run(scenario, args.controller, args.out, config=args.config, solver=args.solver,
                     clock=args.clock, timeout=args.timeout, domain_id=args.domain_id, logs=args.logs,
-                    record=not args.no_record, progress=progress)
+                    record=not args.no_record, progress=progress, pin_cpus=args.pin_cpus)
     except RunError as exc:
         print(f"backlash run: error: {exc}", file=sys.stderr)
         return 1
