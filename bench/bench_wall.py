@@ -3,17 +3,19 @@
 Figures, from the nodes' own counters:
 
 * achieved rate: plant timer ticks per second (4000 is the target) and the controller's;
-* missed share: periods in which the plant's timer did not run (rcl skips late periods);
-* late share: plant ticks that started more than half a period after their nominal time;
-* on time: share of plant steps whose command was computed from the sample that began the
-  interval (the loop closed within one period); the rest used an older command (ZOH) or, after
-  ``command_timeout`` (two periods), zero torque;
+* periods on time: 1 - missed - late, where *missed* are periods in which the plant's timer did
+  not run (rcl skips late periods) and *late* are plant ticks that started more than half a
+  period after their nominal time;
+* command of the same sample: share of plant steps whose command was computed from the sample
+  that began the interval (the loop closed within one period); "<= 1 period old": or from the
+  sample before (a one-sample computational delay); the rest used an older command (ZOH) or,
+  after ``command_timeout`` (two periods), zero torque;
 * round trip: /joint_states of sample k published -> /motor_torque_command for k received by
   the plant, median and p99.
 
 Set-ups (PI controller; the MPC costs ~50 us more per step): ``one-process`` (both nodes on one
-EventsExecutor), ``processes`` (plant, controller, profile each a process) and ``processes +
-recorder``. Scenario: the drive held at rest, then the paper's -100 -> +100 rad/s reversal.
+EventsExecutor), ``processes`` (plant, controller, profile each a process), the same with plant
+and controller pinned to CPUs 0 and 1, and ``processes + recorder``. Scenario: the drive held at rest, then the paper's -100 -> +100 rad/s reversal.
 
     .venv/bin/python bench/bench_wall.py [--seconds S] [--repeat R] [--json]
 """
@@ -49,7 +51,10 @@ def figures(plant: dict, ctrl: dict) -> dict:
     steps = plant["steps"]
     return {"plant_rate": plant["tick_ticks"] / run, "controller_rate": ctrl.get("tick_rate", float("nan")),
             "missed_share": plant["tick_missed_share"], "late_share": plant["tick_late_share"],
+            "periods_on_time": 1.0 - plant["tick_missed_share"] - plant["tick_late_share"],
             "on_time": 1.0 - plant["late_commands"] / steps if steps else 0.0,
+            "within_one_period": (1.0 - (plant["late_commands"] - plant.get("one_period_late_commands", 0)) / steps
+                                  if steps else 0.0),
             "zero_torque_share": plant["zero_torque_steps"] / steps if steps else 0.0,
             "latency_median": plant.get("latency_median"), "latency_p99": plant.get("latency_p99"),
             "plant_cpu_per_period": plant.get("cpu_per_step"),
@@ -91,11 +96,11 @@ def one_process(path: Path, domain: int) -> dict:
         rclpy.try_shutdown(context=ctx)
 
 
-def processes(path: Path, domain: int, record: bool, tmp: Path) -> dict:
+def processes(path: Path, domain: int, record: bool, tmp: Path, pin: bool = False) -> dict:
     from backlash_tools.run import run
     from backlash_tools.scenario import load_scenario
     facts = run(load_scenario(path), "pi", tmp / f"bag_{time.monotonic_ns()}", domain_id=domain,
-                record=record, clock="wall")
+                record=record, clock="wall", pin_cpus=pin)
     return figures(facts["stats"]["plant"], facts["stats"].get("pi", {}))
 
 
@@ -104,26 +109,29 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=2.0, help="run length (default 2 s = 8000 periods)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--domain-id", type=int, default=int(os.environ.get("BENCH_DOMAIN_ID", "79")))
-    ap.add_argument("--only", choices=("one", "proc", "rec"), default=None)
+    ap.add_argument("--only", choices=("one", "proc", "pin", "rec"), default=None)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="bench-wall-"))
     path = scenario_file(a.seconds, tmp)
     rows = []
-    for label, key in (("one-process", "one"), ("processes", "proc"), ("processes + recorder", "rec")):
+    for label, key in (("one-process", "one"), ("processes", "proc"), ("processes, pinned CPUs", "pin"),
+                       ("processes + recorder", "rec")):
         if a.only and a.only != key:
             continue
         runs = []
         for _ in range(a.repeat):
             runs.append(one_process(path, a.domain_id) if key == "one"
-                        else processes(path, a.domain_id, key == "rec", tmp))
+                        else processes(path, a.domain_id, key == "rec", tmp, pin=key == "pin"))
         med = {k: statistics.median([r[k] for r in runs if r.get(k) is not None] or [float("nan")])
                for k in runs[0]}
         rows.append({"setup": label, "runs": runs, "median": med})
         if not a.json:
             print(f"{label:22s} plant {med['plant_rate']:6.0f} ticks/s, controller {med['controller_rate']:6.0f}/s; "
-                  f"missed {100 * med['missed_share']:5.1f} %, late {100 * med['late_share']:5.1f} %, "
-                  f"on time {100 * med['on_time']:5.1f} %, zero torque {100 * med['zero_torque_share']:5.1f} %; "
+                  f"periods on time {100 * med['periods_on_time']:5.1f} % (missed {100 * med['missed_share']:.1f} %, "
+                  f"late {100 * med['late_share']:.1f} %); command of the same sample {100 * med['on_time']:.1f} %, "
+                  f"<= 1 period old {100 * med['within_one_period']:.1f} %, zero torque "
+                  f"{100 * med['zero_torque_share']:.1f} %; "
                   f"round trip median {1e3 * med['latency_median']:.3f} ms, p99 {1e3 * med['latency_p99']:.3f} ms "
                   f"(medians of {a.repeat} runs of {a.seconds:g} s)", flush=True)
     load = os.getloadavg()

@@ -156,7 +156,7 @@ class PlantNode(Node):
         # counters
         self.n = dict(steps=0, commands=0, rejected_commands=0, stale_commands=0, future_commands=0,
                       rejected_load=0, watchdog_trips=0, zero_torque_steps=0, held_steps=0,
-                      late_commands=0, missed_periods=0, dropped_periods=0, resends=0,
+                      late_commands=0, one_period_late_commands=0, missed_periods=0, dropped_periods=0, resends=0,
                       profile_waits=0, events=0)
         self.latency = Samples()
         self.step_time = Samples()
@@ -388,6 +388,8 @@ class PlantNode(Node):
             self.n["held_steps"] += 1
         if not on_time and self.got_command:
             self.n["late_commands"] += 1
+            if kind == "command" and self.t_ns - self.cmd_stamp <= self.period_ns:
+                self.n["one_period_late_commands"] += 1
         self.k += 1
         self.t_ns = self.k * self.period_ns
         self.cmd_for_k = False
