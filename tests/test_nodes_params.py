@@ -133,3 +133,17 @@ def test_bad_parameter_process_exits_with_message(module, args, text):
     assert p.returncode == 2, p.stderr
     assert text in p.stderr, p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_plant_params_file_overrides_only_its_fields(tmp_path):
+    f = tmp_path / "plant.yaml"
+    f.write_text("plant:\n  alpha: 0.01\n")
+    with Harness() as h:
+        node = h.add(PlantNode(context=h.ctx, parameter_overrides=params(
+            scenario="paper_fig3", plant_params=str(f))))
+        assert node.plant.params.alpha == 0.01 and node.plant.params.c == 2.0213e4
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("J_x: 1\n")
+    with Harness() as h:
+        with pytest.raises(NodeConfigError, match="J_x"):
+            PlantNode(context=h.ctx, parameter_overrides=params(plant_params=str(bad)))

@@ -51,7 +51,8 @@ PARAMS = (
       choices=CLOCK_MODES),
     P("scenario", "", "scenario YAML (path, or name of a file in scenarios/) giving the plant parameters, "
       "the initial state, the initial torque and the number of steps; empty: Table 1, at rest"),
-    P("plant_params", "", "YAML file of PlantParams fields overriding the scenario's (or Table 1)"),
+    P("plant_params", "", "YAML file of PlantParams fields overriding the scenario's (or Table 1) for "
+      "the simulated plant only (the controllers' design model keeps the scenario's: model error)"),
     P("x0", None, "initial state [w_m, w_l, th_m, th_l, th_b] (rad/s, rad); unset: the scenario's "
       "initial state, or at rest mid-gap", kind="double[]"),
     P("initial_torque", 0.0, "torque reported in the effort of sample 0 when x0 is set or there is "
@@ -156,8 +157,8 @@ class PlantNode(Node):
         # counters
         self.n = dict(steps=0, commands=0, rejected_commands=0, stale_commands=0, future_commands=0,
                       rejected_load=0, watchdog_trips=0, zero_torque_steps=0, held_steps=0,
-                      late_commands=0, one_period_late_commands=0, missed_periods=0, dropped_periods=0, resends=0,
-                      profile_waits=0, events=0)
+                      late_commands=0, one_period_late_commands=0, missed_periods=0,
+                      dropped_periods=0, resends=0, profile_waits=0, events=0)
         self.latency = Samples()
         self.step_time = Samples()
         self.ticks = TickStats(self.period_ns)
@@ -514,8 +515,17 @@ class _ClockTemplate:
 
 
 def _yaml_fields(path: str) -> dict:
-    data = PlantParams.from_yaml(path)
-    return data.to_dict()
+    """The fields present in a PlantParams YAML (optionally under ``plant:``), validated."""
+    from .validation import load_yaml
+    data = load_yaml(path, "PlantParams")
+    if isinstance(data, dict) and set(data) == {"plant"}:
+        data = data["plant"]
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"PlantParams: {path} must hold a mapping of fields")
+    PlantParams.from_dict(data)          # unknown keys, bad values
+    return dict(data)
 
 
 def main(args=None) -> int:
