@@ -84,10 +84,15 @@ class Collector:
 
     def __init__(self, node, topics):
         self.msgs = {t: [] for t in topics}
+        self.subs = {}
         for t in topics:
             mtype = _msg_type(T.TYPES.get(t, "sensor_msgs/msg/JointState"))
             qos = T.qos(t) if t in T.TYPES else _horizon_qos()
-            node.create_subscription(mtype, t, self._cb(t), qos)
+            self.subs[t] = node.create_subscription(mtype, t, self._cb(t), qos)
+
+    def matched(self) -> bool:
+        """Every subscription has at least one matched publisher."""
+        return all(s.get_publisher_count() >= 1 for s in self.subs.values())
 
     def _cb(self, topic):
         def cb(msg):
@@ -100,6 +105,10 @@ class Collector:
 
     def count(self, topic) -> int:
         return len(self.msgs[topic])
+
+    def distinct(self, topic) -> int:
+        """Number of distinct stamps (the plant resends sample 0 until the first command)."""
+        return len({s for s, _ in self.msgs[topic]})
 
 
 def _horizon_qos():

@@ -32,10 +32,10 @@ def run_loop(scenario_path, kind, timeout=60.0):
         plant = h.add(PlantNode(context=h.ctx, parameter_overrides=params(
             scenario=str(scenario_path), wait_for_profile=True, wait_for_subscribers=2)))
         assert h.spin_until(lambda: plant.done, timeout), f"plant stopped at sample {plant.k}"
-        h.spin_until(lambda: (rec.count(T.CONTROLLER_STATE) >= plant.steps
-                              and rec.count(T.JOINT_STATES) >= plant.steps + 1
-                              and rec.count(T.GEAR_STATE) >= plant.steps + 1
-                              and rec.count(T.CLOCK) >= plant.steps + 1), 5.0)
+        h.spin_until(lambda: (rec.distinct(T.CONTROLLER_STATE) >= plant.steps
+                              and rec.distinct(T.JOINT_STATES) >= plant.steps + 1
+                              and rec.distinct(T.GEAR_STATE) >= plant.steps + 1
+                              and rec.distinct(T.CLOCK) >= plant.steps + 1), 5.0)
         return rec, plant.stats(), ctrl.stats()
     finally:
         h.close()

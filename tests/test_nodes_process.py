@@ -50,10 +50,14 @@ def test_nodes_as_processes_match_offline_sim(tmp_path):
             plant = _start("plant_node", "-p", f"scenario:={sc}", "-p", "wait_for_profile:=true",
                            "-p", "wait_for_subscribers:=2", "-p", "exit_when_done:=true", log=log)
             procs.append(plant)
+            # the plant starts only once the profile is complete: start the profile node once the
+            # observer is matched with every publisher, so that it misses nothing
+            assert h.spin_until(rec.matched, 60), (tmp_path / "nodes.log").read_text()[-3000:]
             procs.append(_start("profile_node", "-p", f"scenario:={sc}", log=log))
             n = load_scenario(path).n_steps
-            done = h.spin_until(lambda: rec.count(T.JOINT_STATES) >= n + 1 and rec.count(T.GEAR_STATE) >= n + 1
-                                and rec.count(T.MOTOR_TORQUE_COMMAND) >= n, 90)
+            done = h.spin_until(lambda: len(rec.by_stamp(T.JOINT_STATES)) >= n + 1
+                                and len(rec.by_stamp(T.GEAR_STATE)) >= n + 1
+                                and len(rec.by_stamp(T.MOTOR_TORQUE_COMMAND)) >= n, 90)
             assert done, (tmp_path / "nodes.log").read_text()[-3000:]
             assert plant.wait(timeout=20) == 0          # exit_when_done
         finally:

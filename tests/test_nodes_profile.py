@@ -99,7 +99,7 @@ def test_windowed_profile_closed_loop_is_exact(tmp_path):
             scenario=str(path), wait_for_profile=True, wait_for_subscribers=2)))
         assert prof.windowed
         assert h.spin_until(lambda: plant.done, 60), f"stalled at sample {plant.k}"
-        assert h.spin_until(lambda: rec.count(T.JOINT_STATES) >= plant.steps + 1, 5)
+        assert h.spin_until(lambda: rec.distinct(T.JOINT_STATES) >= plant.steps + 1, 5)
     res = simulate(load_scenario(path), "pi")
     pns = res.scenario.period_ns
     cmd = rec.by_stamp(T.MOTOR_TORQUE_COMMAND)
