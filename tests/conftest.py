@@ -6,6 +6,8 @@ import tempfile
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="backlash-roslog-"))
+# Explicit-MPC regions are computed afresh per run, as on a new machine (never ~/.cache).
+os.environ.setdefault("BACKLASH_CACHE_DIR", tempfile.mkdtemp(prefix="backlash-regions-"))
 
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
 _index = int(_worker[2:]) if _worker.startswith("gw") and _worker[2:].isdigit() else 0
