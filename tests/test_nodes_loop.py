@@ -23,14 +23,14 @@ def _controller(kind, ctx, scenario):
     return MPCNode(context=ctx, parameter_overrides=params(scenario=scenario, wait_for_profile=True))
 
 
-def run_loop(scenario_path, kind, timeout=60.0):
+def run_loop(scenario_path, kind, timeout=60.0, **plant_params):
     h = Harness()
     try:
         rec = Collector(h.client("recorder"), TOPICS)
         h.add(ProfileNode(context=h.ctx, parameter_overrides=params(scenario=str(scenario_path))))
         ctrl = h.add(_controller(kind, h.ctx, str(scenario_path)))
         plant = h.add(PlantNode(context=h.ctx, parameter_overrides=params(
-            scenario=str(scenario_path), wait_for_profile=True, wait_for_subscribers=2)))
+            scenario=str(scenario_path), wait_for_profile=True, wait_for_subscribers=2, **plant_params)))
         assert h.spin_until(lambda: plant.done, timeout), f"plant stopped at sample {plant.k}"
         h.spin_until(lambda: (rec.distinct(T.CONTROLLER_STATE) >= plant.steps
                               and rec.distinct(T.JOINT_STATES) >= plant.steps + 1
@@ -90,3 +90,10 @@ def test_closed_loop_paper_fig3_steady_pi():
     rec, plant, _ = run_loop(path, "pi", timeout=120.0)
     compare(rec, simulate(load_scenario(path), "pi"))
     assert plant["steps"] == 1600
+
+
+def test_closed_loop_with_ack_back_pressure(tmp_path):
+    path = write_scenario(tmp_path / "short.yaml", duration=0.02)
+    rec, plant, _ = run_loop(path, "pi", ack_every=10)
+    compare(rec, simulate(load_scenario(path), "pi"))
+    assert plant["ack_timeouts"] == 0

@@ -68,6 +68,9 @@ COMMON_PARAMS = (
       "time with the sim clock)", unit="s", gt=0.0, le=3600.0),
     P("ack_timeout", 2.0, "at exit, wait at most this long (wall time) for every reader to acknowledge "
       "the commands sent", unit="s", ge=0.0, le=60.0),
+    P("ack_every", 0, "sim clock: every this many samples, wait (at most ack_timeout) until every "
+      "reader acknowledged the commands so far (back-pressure; each wait costs up to a writer "
+      "heartbeat period); 0 = never", ge=0, le=100000),
 )
 
 
@@ -138,7 +141,8 @@ class ControllerNode(Node):
         self.last_stamp = -1           # stamp of the last computed sample
         self.n = dict(samples=0, rejected_states=0, rejected_reference=0, rejected_load=0,
                       stale_states=0, repeated_states=0, beyond_end=0, profile_waits=0,
-                      bad_outputs=0, clamped_outputs=0, stale_ticks=0, errors=0)
+                      bad_outputs=0, clamped_outputs=0, stale_ticks=0, errors=0, ack_timeouts=0)
+        self._ack_every = p["ack_every"] if self.sim else 0
         self.compute = Samples()
         self._throttle = Throttle(1.0)
         self.ticks = TickStats(self.period_ns)
@@ -281,6 +285,9 @@ class ControllerNode(Node):
         info = self.ctrl.info
         self.pub_state.publish(self._t_state.pack(s, float(info.mode_code), 1.0 if info.fallback else 0.0, dt))
         n = self.n["samples"] = self.n["samples"] + 1
+        if self._ack_every and n % self._ack_every == 0:
+            if not wait_acked((self.pub_cmd, self.pub_state), self.cfg["ack_timeout"]):
+                self.n["ack_timeouts"] += 1
         if n == 1:
             self._cpu0 = time.process_time()
         self._cpu1 = time.process_time()

@@ -81,6 +81,10 @@ PARAMS = (
     P("exit_when_done", False, "exit the process once the last step is done"),
     P("ack_timeout", 2.0, "at exit, wait at most this long (wall time) for every reader to acknowledge "
       "the samples sent (a recorder must not lose the end of a run)", unit="s", ge=0.0, le=60.0),
+    P("ack_every", 0, "sim clock: every this many steps, wait (at most ack_timeout) until every "
+      "reader acknowledged the samples so far (back-pressure against transport losses; each wait "
+      "costs up to a writer heartbeat period, so 50 steps cut 2500 steps/s to 1000); 0 = never",
+      ge=0, le=100000),
     P("max_catchup", 40, "wall clock: at most this many steps in one late tick; older missed periods "
       "are dropped from the timeline (counted)", ge=1, le=100000),
     P("diagnostics_period", 1.0, "period of the /diagnostics summary (simulated time on the sim clock)",
@@ -158,7 +162,7 @@ class PlantNode(Node):
         self.n = dict(steps=0, commands=0, rejected_commands=0, stale_commands=0, future_commands=0,
                       rejected_load=0, watchdog_trips=0, zero_torque_steps=0, held_steps=0,
                       late_commands=0, one_period_late_commands=0, missed_periods=0,
-                      dropped_periods=0, resends=0, profile_waits=0, events=0)
+                      dropped_periods=0, resends=0, profile_waits=0, events=0, ack_timeouts=0)
         self.latency = Samples()
         self.step_time = Samples()
         self.ticks = TickStats(self.period_ns)
@@ -172,6 +176,8 @@ class PlantNode(Node):
         self._cpu_start = self._cpu_done = 0.0
         self._dropped = 0               # wall clock: periods dropped from the plant's timeline
         self._diag_every = max(1, int(round(p["diagnostics_period"] / period)))
+        self._ack_every = p["ack_every"] if self.sim else 0
+        self._ack_pubs = None
 
         # ---------------------------------------------------------------- topics
         self.pub_js = self.create_publisher(JointState, T.JOINT_STATES, T.qos(T.JOINT_STATES))
@@ -400,6 +406,10 @@ class PlantNode(Node):
         self._wait_since = time.monotonic_ns()
         if publish:
             self._publish_sample()
+        if self._ack_every and self.k % self._ack_every == 0:
+            self._ack_pubs = self._ack_pubs or [self.pub_js, self.pub_gear, self.pub_events, self.pub_clock]
+            if not wait_acked(self._ack_pubs, self.cfg["ack_timeout"]):
+                self.n["ack_timeouts"] += 1
         if self.k % self._diag_every == 0:
             self.publish_diagnostics(full=False)
         if self.steps and self.k >= self.steps:

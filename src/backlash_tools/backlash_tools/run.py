@@ -42,6 +42,7 @@ START_DELAY = 0.25        # s the plant waits after its subscribers are matched
 GRACE = 0.5               # s between the plant's last sample and stopping the recorder
 STOP_WAIT = 5.0           # s a node gets to exit after SIGINT before SIGKILL
 RECORDER_STOP_WAIT = 20.0
+LOOP_NICE = 5             # niceness of plant, controller and profile on the sim clock (recorder: 0)
 
 
 #: Fast DDS profile for the run's processes (unless FASTRTPS_DEFAULT_PROFILES_FILE is set):
@@ -101,16 +102,17 @@ def parser() -> argparse.ArgumentParser:
 _LAUNCH = ("import ctypes, os, signal, sys\n"
            "try:\n    ctypes.CDLL('libc.so.6').prctl(1, signal.SIGTERM)\nexcept OSError:\n    pass\n"
            "if os.getppid() != int(sys.argv[1]):\n    sys.exit(143)\n"
-           "os.execv(sys.executable, [sys.executable] + sys.argv[2:])\n")
+           "if int(sys.argv[2]):\n    os.nice(int(sys.argv[2]))\n"
+           "os.execv(sys.executable, [sys.executable] + sys.argv[3:])\n")
 
 
 class Child:
-    def __init__(self, name: str, argv: list, env: dict, log_dir: Path):
+    def __init__(self, name: str, argv: list, env: dict, log_dir: Path, nice: int = 0):
         self.name = name
         self.argv = argv
         self.out_path = log_dir / f"{name}.log"
         self._out = open(self.out_path, "wb")
-        launch = [sys.executable, "-c", _LAUNCH, str(os.getpid())] + argv[1:]
+        launch = [sys.executable, "-c", _LAUNCH, str(os.getpid()), str(int(nice))] + argv[1:]
         self.proc = subprocess.Popen(launch, env=env, stdin=subprocess.DEVNULL, stdout=self._out,
                                      stderr=subprocess.STDOUT, start_new_session=True)
         self.pgid = self.proc.pid      # start_new_session: pgid == pid
@@ -184,9 +186,9 @@ class Orchestra:
         self.log_dir = log_dir
         self.children: dict[str, Child] = {}
 
-    def start(self, name: str, module: str, params: dict, extra: list | None = None) -> Child:
+    def start(self, name: str, module: str, params: dict, extra: list | None = None, nice: int = 0) -> Child:
         argv = [sys.executable, "-m", module] + list(extra or []) + _ros_args(params)
-        c = Child(name, argv, self.env, self.log_dir)
+        c = Child(name, argv, self.env, self.log_dir, nice)
         self.children[name] = c
         return c
 
@@ -303,7 +305,7 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
     deadline = t_begin + timeout
     orch = Orchestra(env, log_dir)
     graph = None
-    facts = {"clock": clock, "controller": controller, "domain_id": domain_id}
+    facts = {"clock": clock, "controller": controller, "domain_id": domain_id, "log_dir": str(log_dir)}
     ok = False
     interrupted = []
 
@@ -321,6 +323,10 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
         # last, once every reader is in the graph, so that the profile is delivered live to
         # matched readers (a late-joining transient-local reader can wait seconds for history)
         rec = 1 if record else 0
+        # sim clock: the loop runs below the recorder's priority, so that on a busy machine the
+        # scheduler slows the lockstep loop rather than starving the recorder (whose reader
+        # histories would overflow: lost samples); wall clock: real time, everyone equal
+        loop_nice = LOOP_NICE if (sim and record) else 0
         if record:
             orch.start("recorder", NODE_MODULES["recorder"], {"use_sim_time": sim}, extra=["-o", str(out)])
         cparams = dict(common, wait_for_profile=sim)
@@ -328,11 +334,11 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
             cparams["config"] = config
         if solver is not None:
             cparams["solver"] = solver
-        ctrl_child = orch.start(controller, CONTROLLER_MODULES[controller], cparams)
+        ctrl_child = orch.start(controller, CONTROLLER_MODULES[controller], cparams, nice=loop_nice)
         # wait_for_profile: lockstep on the sim clock; on the wall clock it only delays the start
         plant = orch.start("plant", NODE_MODULES["plant"],
                            dict(common, wait_for_profile=True, wait_for_subscribers=1 + rec,
-                                start_delay=START_DELAY, exit_when_done=True))
+                                start_delay=START_DELAY, exit_when_done=True), nice=loop_nice)
         if pin_cpus:
             _pin(plant, 0)
             _pin(ctrl_child, 1)
@@ -346,7 +352,7 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
               "the recorder, controller and plant nodes", orch, deadline)
         orch.start("profile", NODE_MODULES["profile"],
                    dict(common, wait_for_reference_subscribers=1 + rec, wait_for_load_subscribers=2 + rec,
-                        wait_for_horizon_subscribers=n_h))
+                        wait_for_horizon_subscribers=n_h), nice=loop_nice)
         graph.close()
         graph = None
         if progress:
@@ -431,13 +437,27 @@ def main(argv=None) -> int:
         if not args.json:
             print(text, file=sys.stderr, flush=True)
 
+    logs = args.logs if args.logs is not None else tempfile.mkdtemp(prefix="backlash-run-")
+    keep = args.logs is not None
     try:
         facts = run(scenario, args.controller, args.out, config=args.config, solver=args.solver,
-                    clock=args.clock, timeout=args.timeout, domain_id=args.domain_id, logs=args.logs,
+                    clock=args.clock, timeout=args.timeout, domain_id=args.domain_id, logs=logs,
                     record=not args.no_record, progress=progress, pin_cpus=args.pin_cpus)
     except RunError as exc:
-        print(f"backlash run: error: {exc}", file=sys.stderr)
+        print(f"backlash run: error: {exc}\n(node logs in {logs})", file=sys.stderr)
         return 1
+    except BaseException:
+        if not keep:
+            shutil.rmtree(logs, ignore_errors=True)
+        raise
+    try:
+        return _report(args, scenario, facts, read_trace)
+    finally:
+        if not keep and not facts.get("keep_logs"):
+            shutil.rmtree(logs, ignore_errors=True)
+
+
+def _report(args, scenario, facts, read_trace) -> int:
     if args.no_record:
         print(json.dumps(facts))
         return 0
@@ -483,8 +503,10 @@ def main(argv=None) -> int:
         if metrics["controller"]:
             print(f"{args.controller}: " + ", ".join(f"{k}={v}" for k, v in metrics["controller"].items()))
     if not complete:
+        facts["keep_logs"] = True
         print(f"backlash run: error: incomplete bag: {n_samples} samples of /joint_states (expected "
-              f"{n_expected}), {n_cmd} of /motor_torque_command (expected {scenario.n_steps})", file=sys.stderr)
+              f"{n_expected}), {n_cmd} of /motor_torque_command (expected {scenario.n_steps}); node logs in "
+              f"{facts.get('log_dir')}", file=sys.stderr)
         return 1
     return 0
 
