@@ -373,7 +373,10 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
     except KeyboardInterrupt:
         facts["interrupted"] = True
     finally:
-        signal.signal(signal.SIGTERM, old_term)
+        # a second Ctrl-C or SIGTERM must not abort the clean-up (it is bounded: SIGKILL follows
+        # a grace period); the children also get SIGTERM if this process dies (PDEATHSIG)
+        old_int = signal.signal(signal.SIGINT, lambda *_: interrupted.append("again"))
+        signal.signal(signal.SIGTERM, lambda *_: interrupted.append("again"))
         if graph is not None:
             try:
                 graph.close()
@@ -394,6 +397,8 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
         if tmp is not None and ok and rcs.get("recorder", 0) == 0:
             shutil.rmtree(tmp, ignore_errors=True)
             facts.pop("logs", None)
+        signal.signal(signal.SIGTERM, old_term)
+        signal.signal(signal.SIGINT, old_int)
     if facts.get("interrupted"):
         raise KeyboardInterrupt
     if record and rcs.get("recorder") != 0:
