@@ -45,13 +45,15 @@ GEAR_NAMES = ["dtheta", "th_b", "mode", "gear_torque"]
 CONTROLLER_STATE_NAMES = ["mode", "fallback", "compute_time"]
 
 
+#: keep-last depth of the per-sample topics: 5 s at 4 kHz, so that a reader starved of CPU for a
+#: while (a recorder on a busy machine) catches up instead of losing samples (about 10 MB)
+SAMPLE_DEPTH = 20000
+
+
 def qos(topic: str):
-    """QoS profile for ``topic``: reliable, keep-last 1000; transient-local for profiles."""
+    """QoS profile for ``topic``: reliable, keep-last SAMPLE_DEPTH; transient-local for profiles."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    if topic == CLOCK:
-        depth = 100
-    else:
-        depth = 1000
+    depth = 1000 if topic == DIAGNOSTICS else SAMPLE_DEPTH
     durability = (DurabilityPolicy.TRANSIENT_LOCAL if topic in LATCHED
                   else DurabilityPolicy.VOLATILE)
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,

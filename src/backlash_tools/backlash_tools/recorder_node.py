@@ -20,7 +20,7 @@ the same run, and independent of delivery delays and of the order in which messa
 messages, and all messages with ``log_time:=receive``, get the node clock at reception, which is the
 simulated time in ``use_sim_time`` runs. The MCAP publish time is the wall-clock time of reception.
 
-QoS. Reliable, keep-last 1000 (100 for /clock), transient-local for /speed_reference and
+QoS. Reliable, keep-last topics.SAMPLE_DEPTH (20000: 5 s at 4 kHz), transient-local for /speed_reference and
 /load_torque (topics.qos), so latched profiles published before the recorder started are recorded.
 If a publisher turns out to offer an incompatible QoS (best effort, or volatile on a latched topic)
 the subscription is recreated to match all publishers, as rosbag2 does. The offered QoS profiles

@@ -9,7 +9,7 @@
 possible. Messages are published in log-time order at ``t0 + (log_time - first_log_time) / rate``
 (wall clock), as the raw recorded CDR, with the QoS the original publishers offered
 (``offered_qos_profiles``: reliability, durability; a keep-last depth the graph did not report
-becomes 1000). ``--clock`` publishes ``rosgraph_msgs/Clock`` on /clock carrying the log time just
+becomes topics.SAMPLE_DEPTH). ``--clock`` publishes ``rosgraph_msgs/Clock`` on /clock carrying the log time just
 before the first message of each new log time (so nodes run with ``use_sim_time`` follow the
 bag; a recorded /clock topic is then not replayed). ``--delay S`` (default 0.5 s) waits for
 discovery before the first message; ``--wait-subscribers S`` then waits up to S s until every
@@ -20,7 +20,7 @@ at the next DDS heartbeat, about every 3 s: use 3.5 when every message must arri
 ``--recover`` replays a truncated bag (interrupted recording) as far as it is complete.
 
 As fast as possible, a reliable subscriber slower than the replay can lose messages once the
-publisher's keep-last history (1000) is overwritten: use a rate for that.
+publisher's keep-last history (topics.SAMPLE_DEPTH) is overwritten: use a rate for that.
 
 Exit codes: 0 done, 2 unreadable/corrupt/truncated bag or bad arguments (message, no traceback),
 130 interrupted.
@@ -42,14 +42,15 @@ CLOCK_TOPIC = "/clock"
 
 
 def _publisher_qos(profiles):
+    from backlash_plant.topics import SAMPLE_DEPTH
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     if profiles:
         first = profiles[0]
         same = all(p.get("reliability") == first.get("reliability")
                    and p.get("durability") == first.get("durability") for p in profiles)
         if same:
-            return qos_from_dict(first)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+            return qos_from_dict(first, default_depth=SAMPLE_DEPTH)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=SAMPLE_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 
