@@ -75,7 +75,7 @@ def test_high_rate_no_loss_and_latched(tmp_path):
         assert [plain(m)["velocity"] for _, _, m in ref_msgs] == [[100.0]]
         assert r.topics[T.SPEED_REFERENCE].qos[0]["durability"] == "transient_local"
         assert r.topics[T.JOINT_STATES].qos[0]["reliability"] == "reliable"
-        assert r.topics[T.JOINT_STATES].qos[0]["depth"] == 1000
+        assert r.topics[T.JOINT_STATES].qos[0]["depth"] == T.SAMPLE_DEPTH   # as offered
     with AnyReader([out]) as ar:  # independent reader, every message decodes
         decoded = [ar.deserialize(raw, c.msgtype) for c, _, raw in ar.messages()]
     assert len(decoded) == sum(counts.values())
