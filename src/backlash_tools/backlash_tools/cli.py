@@ -1,10 +1,13 @@
 """The ``backlash`` command: one entry point, a sub-command per tool.
 
     backlash sim SCENARIO --controller mpc|pi [--config NAME] [--solver NAME] --out BAG_DIR [--json]
-    backlash run SCENARIO --controller mpc|pi [--config NAME] [--clock sim|wall] --out BAG_DIR [--json]
-    backlash replay BAG [--rate X] [--topics ...] [--loop] [--clock]
+    backlash run SCENARIO --controller mpc|pi [--config NAME] [--solver NAME] [--clock sim|wall]
+                 --out BAG_DIR [--json] [--timeout S] [--domain-id N] [--logs DIR] [--pin-cpus]
+    backlash replay BAG [--rate X | --fast] [--topics ...] [--loop] [--clock] [--delay S]
+                    [--wait-subscribers S] [--linger S] [--recover]
     backlash analyze BAG... [--json]
-    backlash export BAG --csv DIR
+    backlash export BAG --csv DIR [--topics ...] [--recover]
+    backlash export BAG --recover --bag NEW_BAG
     backlash plot BAG... -o FILE.png
     backlash regions [--config NAME] [--json]
     backlash demo [--out DIR]
