@@ -148,6 +148,9 @@ def test_sigint_midway_leaves_no_node(tmp_path):
     p = _popen_run(["paper_fig3", "--controller", "mpc", "--out", str(out)], marker)
     try:
         assert _wait_for(lambda: _plant_running(marker), 90), "the plant never started"
+        # the recorder process starts first but may still be importing on a loaded machine:
+        # interrupt only once it is recording (its bag exists), as a user would midway
+        assert _wait_for(lambda: (out / "metadata.yaml").exists(), 90), "the recorder never started"
         time.sleep(1.0)                     # midway: nodes up, the plant stepping or about to
         assert p.poll() is None, "the run ended before the signal"
         os.kill(p.pid, signal.SIGINT)
