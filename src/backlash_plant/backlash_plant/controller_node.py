@@ -38,7 +38,7 @@ from sensor_msgs.msg import JointState
 
 from . import topics as T
 from .node_common import (CLOCK_MODES, PROFILE_HORIZON, CdrTemplate, NodeConfigError, P, ProfileSync,
-                          Samples, Schedule, Throttle, TickStats, declare_parameters, diag_array, diag_status,
+                          Samples, Schedule, Throttle, TickStats, checked_profile_value, declare_parameters, diag_array, diag_status,
                           flatten, horizon_qos, load_scenario_param, parse_joint_states_raw, wait_acked)
 from .params import SAMPLE_PERIOD
 
@@ -199,13 +199,10 @@ class ControllerNode(Node):
 
     def _on_reference(self, msg: JointState) -> None:
         try:
-            s, v = T.parse_speed_reference(msg)
+            s, v = checked_profile_value(msg, T.parse_speed_reference, self.max_speed, "w_ref", "rad/s",
+                                         "max_speed")
         except T.MessageError as exc:
             self._reject("rejected_reference", f"speed reference refused: {exc}")
-            return
-        if abs(v) > self.max_speed:
-            self._reject("rejected_reference", f"speed reference refused: w_ref = {v!r} rad/s beyond "
-                                               f"max_speed = {self.max_speed:g} rad/s")
             return
         self.ref.add(s, v)
         if len(self.ref) > 64:
@@ -215,13 +212,10 @@ class ControllerNode(Node):
 
     def _on_load(self, msg: JointState) -> None:
         try:
-            s, v = T.parse_load_torque(msg)
+            s, v = checked_profile_value(msg, T.parse_load_torque, self.max_load, "T_l", "N m",
+                                         "max_load_torque")
         except T.MessageError as exc:
             self._reject("rejected_load", f"load torque refused: {exc}")
-            return
-        if abs(v) > self.max_load:
-            self._reject("rejected_load", f"load torque refused: T_l = {v!r} N m beyond max_load_torque = "
-                                          f"{self.max_load:g} N m")
             return
         self.load.add(s, v)
         if len(self.load) > 64:

@@ -239,6 +239,15 @@ class Schedule:
         return len(self._stamps)
 
 
+def checked_profile_value(msg, parse, limit: float, symbol: str, unit: str, limit_name: str):
+    """(stamp_ns, value) of a /speed_reference or /load_torque message; MessageError if it is
+    malformed, not finite, or beyond ``limit`` (named ``limit_name``)."""
+    s, v = parse(msg)
+    if abs(v) > limit:
+        raise T.MessageError(f"{symbol} = {v!r} {unit} beyond {limit_name} = {limit:g} {unit}")
+    return s, v
+
+
 class ProfileSync:
     """Readiness of the profile values at a sample, from ``/profile_horizon`` (sim clock)."""
 

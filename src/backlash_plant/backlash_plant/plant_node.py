@@ -36,7 +36,7 @@ from sensor_msgs.msg import JointState
 
 from . import topics as T
 from .node_common import (CLOCK_MODES, PROFILE_HORIZON, CdrTemplate, NodeConfigError, P, ProfileSync,
-                          Samples, Schedule, Throttle, TickStats, declare_parameters, diag_array, diag_status,
+                          Samples, Schedule, Throttle, TickStats, checked_profile_value, declare_parameters, diag_array, diag_status,
                           flatten, horizon_qos, load_scenario_param, parse_motor_torque_command_raw,
                           run_node, wait_acked)
 from .params import SAMPLE_PERIOD, PlantParams
@@ -335,13 +335,10 @@ class PlantNode(Node):
 
     def _on_load(self, msg: JointState) -> None:
         try:
-            s, v = T.parse_load_torque(msg)
+            s, v = checked_profile_value(msg, T.parse_load_torque, self.max_load, "T_l", "N m",
+                                         "max_load_torque")
         except T.MessageError as exc:
             self._reject("rejected_load", f"load torque refused: {exc}")
-            return
-        if abs(v) > self.max_load:
-            self._reject("rejected_load", f"load torque refused: T_l = {v!r} N m exceeds max_load_torque = "
-                                          f"{self.max_load:g} N m")
             return
         self.load.add(s, v)
         if len(self.load) > 64:
