@@ -5,8 +5,9 @@ Set-ups, each for PI and MPC (DAQP):
 * ``one-process``: plant, controller and profile nodes in this process on one EventsExecutor;
 * ``processes``: each node its own process (``backlash run``'s orchestration), without the
   recorder: ``receive`` executor (default: callbacks on the EventsExecutor), the same with
-  ``receive`` waitset (each node's loop waits on an rcl wait set and takes its messages itself), with plant and controller pinned to CPUs 0 and 1 (``--pin-cpus``), and with
-  the recorder (= ``backlash run``);
+  ``receive`` waitset (each node's loop waits on an rcl wait set and takes its messages itself), with plant and controller pinned to CPUs 0 and 1 (``--pin-cpus``), with
+  the recorder (= ``backlash run``: the per-sample topics in the nodes' batches, record_batch), and
+  with the recorder on readers of its own (``recdirect``: a second reader on each per-sample topic);
 * the floor, in the same run (``bench/pingpong.py``): a bare two-process rclpy ping-pong, one
   JointState each way, on an EventsExecutor (``executor``) and on a wait set (``waitset``).
 
@@ -15,7 +16,7 @@ The figure is the plant's own count: steps done / wall time from sample 0 to the
 steps/s (250 us per period). Each row gives its ratio to the EventsExecutor ping-pong measured in
 the same run.
 
-    .venv/bin/python bench/bench_lockstep.py [--steps N] [--repeat R] [--json] [--only one|proc|exe|pin|rec|floor]
+    .venv/bin/python bench/bench_lockstep.py [--steps N] [--repeat R] [--json] [--only one|proc|exe|pin|rec|recdirect|floor]
 """
 from __future__ import annotations
 
@@ -89,12 +90,13 @@ def one_process(path: Path, kind: str, domain: int) -> float:
 
 
 def processes(path: Path, kind: str, domain: int, record: bool, tmp: Path, pin: bool = False,
-              receive: str = "executor") -> float:
+              receive: str = "executor", record_batch: bool = True) -> float:
     from backlash_tools.run import run
     from backlash_common.scenario import load_scenario
     out = tmp / f"bag_{kind}_{time.monotonic_ns()}"
     np_ = {r: {"receive": receive} for r in ("plant", "controller")}
-    facts = run(load_scenario(path), kind, out, domain_id=domain, record=record, pin_cpus=pin, node_params=np_)
+    facts = run(load_scenario(path), kind, out, domain_id=domain, record=record, pin_cpus=pin, node_params=np_,
+                record_batch=record_batch)
     import shutil
     shutil.rmtree(out, ignore_errors=True)
     return facts["stats"]["plant"]["steps_per_second"]
@@ -125,14 +127,15 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=4000, help="steps per run (default 4000 = 1 s simulated)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--domain-id", type=int, default=int(os.environ.get("BENCH_DOMAIN_ID", "79")))
-    ap.add_argument("--only", choices=("one", "proc", "exe", "pin", "rec", "floor"), default=None)
+    ap.add_argument("--only", choices=("one", "proc", "exe", "pin", "rec", "recdirect", "floor"), default=None)
     ap.add_argument("--controllers", default="pi,mpc")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="bench-lockstep-"))
     path = scenario_file(a.steps, tmp)
     setups = [("one-process", "one"), ("processes", "proc"), ("processes, receive waitset", "exe"),
-              ("processes, pinned CPUs", "pin"), ("processes + recorder", "rec")]
+              ("processes, pinned CPUs", "pin"), ("processes + recorder", "rec"),
+              ("processes + recorder, own readers", "recdirect")]
     rows = []
     floor = {}
     from backlash_common.stats import StealMeter
@@ -159,8 +162,9 @@ def main(argv=None) -> int:
                 if key == "one":
                     vals.append(one_process(path, kind, a.domain_id))
                 else:
-                    vals.append(processes(path, kind, a.domain_id, key == "rec", tmp, pin=key == "pin",
-                                          receive="waitset" if key == "exe" else "executor"))
+                    vals.append(processes(path, kind, a.domain_id, key in ("rec", "recdirect"), tmp, pin=key == "pin",
+                                          receive="waitset" if key == "exe" else "executor",
+                                          record_batch=key != "recdirect"))
             rows.append({"controller": kind, "setup": label, "steps": a.steps, "runs": vals,
                          "median": statistics.median(vals), "min": min(vals), "max": max(vals),
                          "vs_floor": statistics.median(vals) / floor["executor"],

@@ -17,6 +17,8 @@ Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog)
     paper-pi, paper-mpc       paper_fig3 (0.4 s), defaults: delay 2, real-time scheduling
     delay1-pi, delay1-mpc     the same with --control-delay 1
     explicitc-mpc             paper-mpc with the explicit law in generated C (solver:=explicit_c)
+    direct-pi, direct-mpc     the recorder with readers of its own on the per-sample topics (as
+                              before record_batch: a second reliable reader on each)
     nort-pi                   --no-realtime (no SCHED_FIFO, no pinning, no mlockall)
     nolock-pi, noaff-pi       real time without lock_memory / without CPU pinning
     recfifo-pi                the recorder at SCHED_FIFO 40 (below the loop, above everything else)
@@ -25,6 +27,7 @@ Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog)
     floor                     bench/wall_floor.py: the same loop with nothing in it (no physics, no
                               controller, one topic each way), delay 2 and 1 from one run
     long-pi, long-mpc         60 s: the paper's profile, then held (--seconds-long)
+    longdirect-pi, -mpc       the same with the recorder's own readers (as direct-*)
     hog-pi, hog-mpc           paper_fig3 while a SCHED_FIFO 70 hog takes --hog of each CPU in 2 ms
                               bursts (emulated steal: the CPU is gone for the loop, as under a host
                               that steals it)
@@ -105,7 +108,7 @@ def equal_to_sim(bag, scenario, kind: str, delay: int, solver=None) -> int:
 
 
 def one_run(path: Path, kind: str, tmp: Path, domain: int, delay=None, realtime=True, node_params=None,
-            recorder_priority=0) -> dict:
+            recorder_priority=0, record_batch=True) -> dict:
     from backlash_common.scenario import load_scenario
     from backlash_tools.deadlines import summary
     from backlash_tools.launch import run
@@ -115,7 +118,7 @@ def one_run(path: Path, kind: str, tmp: Path, domain: int, delay=None, realtime=
     out = tmp / f"bag_{kind}_{time.monotonic_ns()}"
     load = os.getloadavg()[0]
     facts = run(sc, kind, out, domain_id=domain, clock="wall", control_delay=delay, realtime=realtime,
-                node_params=node_params, recorder_priority=recorder_priority)
+                node_params=node_params, recorder_priority=recorder_priority, record_batch=record_batch)
     plant, ctrl = facts["stats"]["plant"], facts["stats"].get(kind, {})
     m = compute_metrics(read_trace(out))
     rt = summary(plant, ctrl, sc.period, steal=facts.get("steal"))
@@ -221,12 +224,15 @@ def main(argv=None) -> int:
                     time.sleep(5)
             if setup == "floor":
                 r = floor_run(a.floor_seconds, tmp, a.domain_id, recorder_fifo=int(kind or 0))
-            elif setup == "long":
-                r = one_run(long_scenario(a.seconds_long, tmp), kind, tmp, a.domain_id)
+            elif setup in ("long", "longdirect"):
+                r = one_run(long_scenario(a.seconds_long, tmp), kind, tmp, a.domain_id,
+                            record_batch=setup == "long")
             else:
                 kw = {}
                 if setup == "delay1":
                     kw["delay"] = 1
+                elif setup == "direct":
+                    kw["record_batch"] = False
                 elif setup == "explicitc":
                     kw["node_params"] = {"controller": {"solver": "explicit_c"}}
                 elif setup == "nort":

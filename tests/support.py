@@ -550,7 +550,7 @@ def typestore():
         from rosbags.typesys import Stores, get_types_from_msg, get_typestore
         from backlash_tools.bag.schema import message_definition
         store = get_typestore(Stores.ROS2_JAZZY)
-        for name in ("GearState", "GearEvent", "GearEvents", "ControllerState", "ProfileHorizon"):
+        for name in ("GearState", "GearEvent", "GearEvents", "ControllerState", "ProfileHorizon", "RecordBatch"):
             store.register(get_types_from_msg(message_definition(f"backlash_msgs/msg/{name}"),
                                               f"backlash_msgs/msg/{name}"))
         _STORE.append(store)

@@ -131,6 +131,31 @@ def test_wall_tick_logic_on_a_fake_clock():
         assert st["deadline_met_share"] == pytest.approx(3 / 11) and st["tick_ticks"] == 11
 
 
+def test_a_plant_catching_up_publishes_the_newest_sample_and_records_every_one():
+    """A tick more than catchup_publish periods late steps every missed sample but publishes only
+    the newest on DDS (the controller could only be late with the others); with record_batch the
+    others still go into the plant's batch: the bag gets every sample."""
+    from types import SimpleNamespace
+    from backlash_common import record_batch as RB
+    from backlash_common.cdr import parse_joint_state_cdr
+    with Harness() as h:
+        f = FakeClockPlant(h, control_delay=1, steps=40, x0=[0.0] * 5, catchup_publish=4, record_batch=10.0)
+        p = f.node
+        on_dds, batches = [], []
+        p.pub_js._pub = SimpleNamespace(_enabled=True, publish=on_dds.append, get_subscription_count=lambda: 1)
+        p.tap.publisher = SimpleNamespace(publish=batches.append)
+        f.command(0, 1.0)
+        f.tick(20.0)                           # 19 periods late: samples 1 to 20 stepped
+        assert p.k == 20 and p.n["unpublished_samples"] == 19
+        assert [parse_joint_state_cdr(d)[0] for d in on_dds] == [20 * PNS]
+        assert p.tap.flush()
+        js = [parse_joint_state_cdr(m)[0] for b in batches for t, _, m in RB.decode(b).entries()
+              if t == "/joint_states"]
+        assert js == [k * PNS for k in range(21)]
+        f.tick(21.0)                           # on time again: published and recorded
+        assert [parse_joint_state_cdr(d)[0] for d in on_dds] == [20 * PNS, 21 * PNS]
+
+
 def test_wall_clock_starts_once_sample_0_is_answered():
     """The sampling clock starts when the controller has answered sample 0 (resent until then):
     the first round trip (discovery, first messages through new shared-memory segments) takes

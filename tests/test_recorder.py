@@ -263,3 +263,51 @@ def test_drain_writes_what_keeps_arriving_after_the_stop(tmp_path):
             rec.destroy_node()
             pub_node.destroy_node()
             ex.shutdown()
+
+
+def test_from_batches_writes_each_entry_on_its_topic_and_counts_a_lost_batch(tmp_path):
+    """from_batches: no reader on the per-sample topics; the entries of a node's RecordBatch
+    messages land on their own topics at their stamps, with their publication times; a topic the
+    recorder does not record is left out; a gap in a source's entries is counted as lost."""
+    import rclpy
+    from backlash_msgs.msg import RecordBatch
+    from rclpy.serialization import serialize_message
+    from backlash_common.record_batch import RecordTap
+    out = tmp_path / "batched"
+    with ros_context() as ctx:
+        ex = events_executor(ctx)
+        node = rclpy.create_node("test_batcher", context=ctx)
+        pub = node.create_publisher(RecordBatch, T.RECORD_BATCH, T.qos(T.RECORD_BATCH))
+        js_pub = node.create_publisher(__import__("sensor_msgs.msg", fromlist=["JointState"]).JointState,
+                                       T.JOINT_STATES, T.qos(T.JOINT_STATES))
+        clock = iter(range(10 ** 9, 2 * 10 ** 9, 1000))
+        tap = RecordTap(pub, "/test_batcher", period=1.0, now=lambda: next(clock))
+        js = tap.wrap(js_pub)
+        # a batch published before the recorder exists: record_batch is transient-local
+        for k in range(3):
+            js.publish(serialize_message(T.joint_states(k * 250_000, [k, 0, 0, 0, 0], 0.0, 0.0)))
+        tap.flush()
+        rec = RecorderNode(context=ctx, parameter_overrides=_params(
+            output=out, topics=[T.JOINT_STATES, T.MOTOR_TORQUE_COMMAND], from_batches=True))
+        try:
+            ex.add_node(node)
+            ex.add_node(rec)
+            assert rec.batched == {T.JOINT_STATES, T.MOTOR_TORQUE_COMMAND} and not rec._subs
+            assert spin_until(ex, lambda: rec.counts[T.JOINT_STATES] == 3, 10.0)
+            assert js_pub.get_subscription_count() == 0      # the recorder reads the batches only
+            tap.entries += 5                                 # as if a batch of 5 entries was lost
+            for k in range(3, 6):
+                js.publish(serialize_message(T.joint_states(k * 250_000, [k, 0, 0, 0, 0], 0.0, 0.0)))
+            tap.flush()
+            assert spin_until(ex, lambda: rec.counts[T.JOINT_STATES] == 6, 10.0)
+            assert rec.lost_entries == 5
+        finally:
+            counts = rec.close()
+            rec.destroy_node()
+            node.destroy_node()
+            ex.shutdown()
+    assert counts == {T.JOINT_STATES: 6, T.MOTOR_TORQUE_COMMAND: 0}
+    with BagReader(out) as r:
+        got = [(t, m.velocity[0]) for _, t, m in r.messages(topics=[T.JOINT_STATES])]
+        assert got == [(k * 250_000, float(k)) for k in range(6)]
+        assert r.topics[T.JOINT_STATES].qos[0]["depth"] == T.SAMPLE_DEPTH   # the publisher's, from the graph

@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import time
+from functools import partial
 
 import pytest
 from rclpy.parameter import Parameter
@@ -62,10 +63,14 @@ def _finish(p, timeout=240):
     return p.returncode, out.decode(), err.decode()
 
 
-def _retune_midway(p, node, params, after_commands, atomically=False, timeout=120):
-    """Wait for the controller's services and ``after_commands`` commands, then set ``params``
-    (one request); the result list. The run is killed on any failure."""
+def _retune_midway(start, node, params, after_commands, atomically=False, timeout=120):
+    """Start the run (``start()``: the Popen) once the client node is up, so that it discovers the
+    graph while the run sets up (a lockstep run of a few thousand samples can be over in a
+    second); wait for the controller's services and ``after_commands`` commands, then set
+    ``params`` (one request). -> (the run's Popen, the result list). The run is killed on any
+    failure."""
     from sensor_msgs.msg import JointState
+    p = None
     try:
         with ros_context() as ctx:
             ex = events_executor(ctx)
@@ -75,6 +80,7 @@ def _retune_midway(p, node, params, after_commands, atomically=False, timeout=12
             client.create_subscription(JointState, T.MOTOR_TORQUE_COMMAND, lambda m: seen.__setitem__(0, seen[0] + 1),
                                        T.qos(T.MOTOR_TORQUE_COMMAND))
             pc = AsyncParameterClient(client, node)
+            p = start()
             t_end = time.monotonic() + timeout
             while time.monotonic() < t_end and (not pc.services_are_ready() or seen[0] < after_commands):
                 assert p.poll() is None, "the run ended before the retune"
@@ -89,10 +95,11 @@ def _retune_midway(p, node, params, after_commands, atomically=False, timeout=12
             ex.remove_node(client)
             client.destroy_node()
             ex.shutdown()
-            return [r.result] if atomically else list(r.results)
+            return p, ([r.result] if atomically else list(r.results))
     except BaseException:
-        os.killpg(p.pid, 9)
-        p.communicate()
+        if p is not None:
+            os.killpg(p.pid, 9)
+            p.communicate()
         raise
 
 
@@ -132,8 +139,8 @@ def long_scenario(tmp_path):
 def test_pi_retune_in_a_sim_run_equals_the_offline_run(long_scenario, tmp_path):
     out = tmp_path / "bag"
     marker = f"retune-pi-{os.getpid()}-{time.monotonic_ns()}"
-    p = _start([str(long_scenario), "--controller", "pi", "--out", str(out), "--json"], marker)
-    res = _retune_midway(p, "/pi", {"p": 4.0, "i": 40.0, "u_clamp_max": 8.0}, after_commands=300)
+    start = partial(_start, [str(long_scenario), "--controller", "pi", "--out", str(out), "--json"], marker)
+    p, res = _retune_midway(start, "/pi", {"p": 4.0, "i": 40.0, "u_clamp_max": 8.0}, after_commands=300)
     assert all(r.successful for r in res), [r.reason for r in res]
     rc, stdout, err = _finish(p)
     assert rc == 0, err[-3000:]
@@ -152,8 +159,8 @@ def test_refused_retune_leaves_the_sim_run_unchanged(long_scenario, tmp_path):
     out = tmp_path / "bag"
     marker = f"retune-refused-{os.getpid()}-{time.monotonic_ns()}"
     logs = tmp_path / "logs"
-    p = _start([str(long_scenario), "--controller", "pi", "--out", str(out), "--json", "--logs", str(logs)], marker)
-    res = _retune_midway(p, "/pi", {"p": 4.0, "u_clamp_min": 50.0}, after_commands=300, atomically=True)
+    start = partial(_start, [str(long_scenario), "--controller", "pi", "--out", str(out), "--json", "--logs", str(logs)], marker)
+    p, res = _retune_midway(start, "/pi", {"p": 4.0, "u_clamp_min": 50.0}, after_commands=300, atomically=True)
     assert not res[0].successful and "u_clamp_min" in res[0].reason, res[0].reason
     rc, stdout, err = _finish(p)
     assert rc == 0, err[-3000:]
@@ -167,9 +174,9 @@ def test_refused_retune_leaves_the_sim_run_unchanged(long_scenario, tmp_path):
 def test_mpc_redesign_in_a_sim_run_equals_the_offline_run(long_scenario, tmp_path):
     out = tmp_path / "bag"
     marker = f"retune-mpc-{os.getpid()}-{time.monotonic_ns()}"
-    p = _start([str(long_scenario), "--controller", "mpc", "--out", str(out), "--json"], marker)
+    start = partial(_start, [str(long_scenario), "--controller", "mpc", "--out", str(out), "--json"], marker)
     change = {"config": "tuned-hysteresis", "config_overrides": "{contact: {R: 4.0}, backlash: {N: 10}}"}
-    res = _retune_midway(p, "/mpc", change, after_commands=300)
+    p, res = _retune_midway(start, "/mpc", change, after_commands=300)
     assert all(r.successful for r in res), [r.reason for r in res]
     rc, stdout, err = _finish(p)
     assert rc == 0, err[-3000:]
@@ -192,9 +199,9 @@ def test_pi_retune_during_a_wall_run(tmp_path):
     path = write_scenario(tmp_path / "wall.yaml", duration=4.0)
     logs = tmp_path / "logs"
     marker = f"retune-wall-{os.getpid()}-{time.monotonic_ns()}"
-    p = _start([str(path), "--controller", "pi", "--clock", "wall", "--no-realtime", "--no-record", "--out",
+    start = partial(_start, [str(path), "--controller", "pi", "--clock", "wall", "--no-realtime", "--no-record", "--out",
                 str(tmp_path / "bag"), "--json", "--logs", str(logs)], marker)
-    res = _retune_midway(p, "/pi", {"p": 3.0, "antiwindup_strategy": "back_calculation"}, after_commands=400)
+    p, res = _retune_midway(start, "/pi", {"p": 3.0, "antiwindup_strategy": "back_calculation"}, after_commands=400)
     assert all(r.successful for r in res), [r.reason for r in res]
     rc, stdout, err = _finish(p)
     assert rc == 0, err[-3000:]

@@ -43,9 +43,10 @@ def test_wall_run_semantics(kind, tmp_path):
     assert p.returncode == 0, p.stderr[-3000:]
     m = json.loads(p.stdout)
     # a tick more than catchup_publish periods late publishes only the newest of the samples it
-    # stepped (unpublished_samples): the bag holds every sample the plant published
+    # stepped (unpublished_samples): the controller never gets the others, the bag still has them
+    # (they come in the plant's batches, record_batch)
     unpub = m["plant"].get("unpublished_samples", 0)
-    assert m["clock"] == "wall" and m["control_delay"] == N and m["samples"] == n + 1 - unpub
+    assert m["clock"] == "wall" and m["control_delay"] == N and m["samples"] == n + 1
     rt = m["real_time"]
     assert set(RT_KEYS) <= set(rt), set(RT_KEYS) - set(rt)
     assert rt["deadlines"] == n - N and 0 <= rt["deadline_misses"] <= n - N
@@ -54,26 +55,25 @@ def test_wall_run_semantics(kind, tmp_path):
 
     js, gs, cmd, _cs = read_bag(out)
     have = sorted(s // pns for s in js)
-    assert len(have) == n + 1 - unpub and have[0] == 0 and have[-1] == n and len(set(have)) == len(have)
+    assert have == list(range(n + 1))
     x = {k: [js[k * pns][0].velocity[0], js[k * pns][0].velocity[1], js[k * pns][0].position[0],
              js[k * pns][0].position[1]] for k in have}
     eff = {k: list(js[k * pns][0].effort) for k in have}
     assert np.isfinite(list(x.values())).all() and np.isfinite(list(eff.values())).all()
-    gap = next((k for k in range(n + 1) if k not in x), n + 1)       # the first unpublished sample
-    # the physics: the exact plant stepped with the recorded torques (load: the scenario's), up to
-    # the first sample not published (the torque over it is not on the wire)
+    # the physics: the exact plant stepped with the recorded torques (load: the scenario's)
     x0, u_init = sc.initial_state()
     ref = BacklashPlant(sc.plant, x0)
     T_l = sc.load_torque_samples()
-    for k in range(gap - 1):
+    for k in range(n):
         assert eff[k + 1][1] == T_l[k]
         xs = ref.step(eff[k + 1][0], T_l[k], sc.period)
         assert list(xs[:4]) == x[k + 1], k
     # the controller: the offline controller fed with the samples it computed (all it got, but
-    # those skipped because they had queued up behind a late one or came too late: counted)
+    # those skipped because they had queued up behind a late one or came too late: counted; it
+    # never got the unpublished ones)
     computed = sorted(cmd)
     assert computed[0] >= 0 and computed[-1] < n * pns and len(computed) == len(set(computed))
-    assert n - len(computed) == m["controller"]["skipped_samples"] + sum(k not in x for k in range(n))
+    assert n - len(computed) == m["controller"]["skipped_samples"] + unpub
     u = {s: cmd[s][0].effort[0] for s in computed}
     ctrl = make_controller(sc, kind, control_delay=N)
     ctrl.reset(u_init)
@@ -98,9 +98,9 @@ def test_wall_run_semantics(kind, tmp_path):
         earlier = [v for s, v in u.items() if s < (k - N) * pns]
         held = eff[k][0] if k in eff else u_init
         assert a == held or a in earlier or a == u_init or (a == 0.0 and zero), (k, a)
-    # up to the first miss (and the first unpublished sample): backlash sim --control-delay 2, bit for bit
+    # up to the first miss: backlash sim --control-delay 2, bit for bit
     res = simulate(sc, kind, control_delay=N)
-    upto = min(n if first_miss is None else first_miss, gap - 1)
+    upto = n if first_miss is None else first_miss
     np.testing.assert_array_equal([x[k] for k in range(upto + 1)], res.x[:upto + 1, :4])
     if first_miss is None and not unpub and not m["controller"]["skipped_samples"]:
         np.testing.assert_array_equal([u[k * pns] for k in range(n)], res.T_cmd)
@@ -112,6 +112,6 @@ def test_wall_run_semantics(kind, tmp_path):
     for k in ("control_delay", "deadlines", "deadline_misses", "zero_torque_steps", "tick_jitter_p99",
               "round_trip_p99", "samples"):
         assert got[k] == rt[k], k
-    assert got["bag_missing_samples"] == unpub and got["bag_intervals"] == sum(k + 1 in eff for k in range(N, n))
+    assert got["bag_missing_samples"] == 0 and got["bag_intervals"] == n - N
     text = run_cli(["analyze", str(out)], timeout=120).stdout
     assert "real time: control delay 2 (500 us)" in text and "host CPU steal" in text

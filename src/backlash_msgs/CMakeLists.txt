@@ -23,6 +23,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/GearEvents.msg"
   "msg/ControllerState.msg"
   "msg/ProfileHorizon.msg"
+  "msg/RecordBatch.msg"
   DEPENDENCIES std_msgs
 )
 

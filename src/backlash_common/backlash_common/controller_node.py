@@ -58,6 +58,7 @@ from sensor_msgs.msg import JointState
 from . import topics as T
 from .cdr import ControllerStateCdr, CdrTemplate, parse_joint_states_raw, parse_measured_joint_states_raw
 from .diagnostics import diag_array, diag_status, flatten
+from .input_subscription import InputSubscription
 from . import node_parameters as N
 from .managed_node import ManagedNode, declare_once
 from .refusals import Refusals
@@ -103,6 +104,7 @@ COMMON_PARAMS = (
       "drives the controller); timer = the node's own 4 kHz wall timer computes from the latest sample",
       choices=TRIGGERS),
     N.RECEIVE,
+    N.RECORD_BATCH,
     P("max_jump", SS.MAX_JUMP, "a /joint_states sample up to this far ahead of the latest one continues the "
       "stream (wall clock: skipped samples); farther ahead it is refused as a stray (counted) unless "
       "stream_confirm samples in a row continue it (docs/INTERFACES.md, \"The sample stream\")",
@@ -272,6 +274,10 @@ class ControllerNode(Refusals, ManagedNode):
                                                        T.qos(R.MOTOR_TORQUE_COMMAND))
         self.pub_state = self.create_lifecycle_publisher(ControllerState, R.CONTROLLER_STATE, T.qos(R.CONTROLLER_STATE))
         self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, R.DIAGNOSTICS, T.qos(R.DIAGNOSTICS))
+        # record_batch: the per-sample topics also go to the recorder in batches
+        self.tap = self.record_tap(p["record_batch"])
+        if self.tap is not None:
+            self.pub_cmd, self.pub_state = self.tap.wrap(self.pub_cmd), self.tap.wrap(self.pub_state)
         self.pub_est = self.sub_horizon = None
         self._bare = []
         self._inputs = []
@@ -288,9 +294,9 @@ class ControllerNode(Refusals, ManagedNode):
         else:
             self.sub_js = self.create_subscription(JointState, R.JOINT_STATES, self._on_joint_states,
                                                    T.qos(R.JOINT_STATES), raw=True)
-            self.sub_ref = T.InputSubscription(self, JointState, R.SPEED_REFERENCE, self._on_reference,
+            self.sub_ref = InputSubscription(self, JointState, R.SPEED_REFERENCE, self._on_reference,
                                    on_error=self._refuser("rejected_reference"))
-            self.sub_load = T.InputSubscription(self, JointState, R.LOAD_TORQUE, self._on_load,
+            self.sub_load = InputSubscription(self, JointState, R.LOAD_TORQUE, self._on_load,
                                     on_error=self._refuser("rejected_load"))
         if self.wait_profile and self.sample_loop:
             self.sub_horizon = BareInput(self, ProfileHorizon, R.PROFILE_HORIZON, self._on_horizon,
@@ -298,7 +304,7 @@ class ControllerNode(Refusals, ManagedNode):
             self._inputs.append(self.sub_horizon)
             self._bare.append(self.sub_horizon)
         elif self.wait_profile:
-            self.sub_horizon = T.InputSubscription(self, ProfileHorizon, R.PROFILE_HORIZON, self._on_horizon,
+            self.sub_horizon = InputSubscription(self, ProfileHorizon, R.PROFILE_HORIZON, self._on_horizon,
                                        on_error=self._refuser("rejected_reference"))
         self._t_cmd = CdrTemplate(T.motor_torque_command(0, 0.0), [("effort", 0)])
         self._t_state = ControllerStateCdr(self.period_ns)
@@ -308,6 +314,8 @@ class ControllerNode(Refusals, ManagedNode):
         if self.sensed:
             self.pub_est = self.create_lifecycle_publisher(JointState, R.ESTIMATED_JOINT_STATES,
                                                  T.qos(R.ESTIMATED_JOINT_STATES))
+            if self.tap is not None:
+                self.pub_est = self.tap.wrap(self.pub_est)
             self._t_est = CdrTemplate(T.estimated_joint_states(0, (0.0,) * 4),
                                       [("position", 0), ("position", 1), ("velocity", 0), ("velocity", 1)])
             nan = float("nan")            # build both fast layouts now, not at the first sample
@@ -347,6 +355,8 @@ class ControllerNode(Refusals, ManagedNode):
         self.destroy_entities(*self._timers)
         self._timers = []
         self.publish_diagnostics(full=False)
+        if self.tap is not None:
+            self.tap.flush()
 
     def release(self) -> None:
         """on_cleanup / on_shutdown (and a failed configure): every publisher, subscription and
@@ -354,7 +364,8 @@ class ControllerNode(Refusals, ManagedNode):
         self.destroy_entities(*self._timers, *getattr(self, "_bare", ()))
         self._timers = []
         self._bare = []
-        for name in ("pub_cmd", "pub_state", "pub_diag", "pub_est", "sub_js", "sub_ref", "sub_load", "sub_horizon"):
+        for name in ("pub_cmd", "pub_state", "pub_diag", "pub_est", "sub_js", "sub_ref", "sub_load", "sub_horizon",
+                     "tap"):
             self.destroy_entities(getattr(self, name, None))
             setattr(self, name, None)
 
@@ -706,6 +717,8 @@ class ControllerNode(Refusals, ManagedNode):
         return out
 
     def publish_diagnostics(self, full: bool = False) -> None:
+        if self.tap is not None:
+            self.tap.poll()              # (a timer: the batch of a controller that has no sample)
         st = self.stats(full)
         bad = (st["rejected_states"] + st["rejected_reference"] + st["rejected_load"] + st["bad_outputs"]
                + st["errors"] + st["stray_states"] + st["stream_restarts"] + st["stream_resumes"]
@@ -720,7 +733,10 @@ class ControllerNode(Refusals, ManagedNode):
             return
         if self.active:
             self.publish_diagnostics(full=True)
-        if not wait_acked([self.pub_cmd, self.pub_state, self.pub_diag] + ([self.pub_est] if self.pub_est else []),
+        if self.tap is not None:
+            self.tap.flush()
+        if not wait_acked([self.pub_cmd, self.pub_state, self.pub_diag] + ([self.pub_est] if self.pub_est else [])
+                          + ([self.tap.publisher] if self.tap is not None else []),
                           self.cfg["ack_timeout"]):
             self.get_logger().warning("some readers did not acknowledge every command before exit")
         st = self.stats()

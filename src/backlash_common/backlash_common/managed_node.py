@@ -212,15 +212,20 @@ class ManagedNode(LifecycleNode):
     # ------------------------------------------------------------------ entities
     def destroy_entities(self, *entities) -> None:
         """Destroy what configure/activate created: publishers (lifecycle or plain), subscriptions,
-        timers, bare subscriptions and input pairs (backlash_common.take, topics.InputSubscription);
+        timers, bare subscriptions and input pairs (backlash_common.take, input_subscription.InputSubscription);
         None entries are skipped."""
         from rclpy.lifecycle import LifecyclePublisher
         from rclpy.publisher import Publisher
         from rclpy.subscription import Subscription
         from rclpy.timer import Timer
+        from .record_batch import RecordTap, TappedPublisher
         for e in entities:
             if e is None:
                 continue
+            if isinstance(e, TappedPublisher):
+                e = e.publisher
+            elif isinstance(e, RecordTap):
+                e = e.publisher
             try:
                 if isinstance(e, LifecyclePublisher):
                     self.destroy_lifecycle_publisher(e)
@@ -236,6 +241,18 @@ class ManagedNode(LifecycleNode):
                     self.destroy_entities(*e.subscriptions)   # InputSubscription
             except Exception:   # noqa: BLE001 - already destroyed with the node
                 pass
+
+    def record_tap(self, period: float):
+        """A :class:`~backlash_common.record_batch.RecordTap` whose batches go out on record_batch
+        (a lifecycle publisher), ``period`` s old at most (parameter ``record_batch``); None for 0."""
+        if period <= 0:
+            return None
+        from backlash_msgs.msg import RecordBatch
+        from . import topics as T
+        from .record_batch import RecordTap
+        name = T.REL.RECORD_BATCH
+        pub = self.create_lifecycle_publisher(RecordBatch, name, T.qos(name))
+        return RecordTap(pub, self.get_fully_qualified_name(), period)
 
     def on_stop(self, reason: str = "") -> None:
         """run_node's end of the process (signal or finished); subclasses report."""

@@ -87,6 +87,12 @@ CPU_AFFINITY = P("cpu_affinity", None, "wall clock: CPUs the node's threads may 
 LOCK_MEMORY = P("lock_memory", True, "wall clock: lock the process's memory in RAM (mlockall, no page "
                 "faults in the loop; ros2_control's name). Refused by the OS: one warning, unlocked")
 
+RECORD_BATCH = P("record_batch", 0.0, "hand every message the node publishes on the per-sample topics "
+                 "(topics.BATCHED) also to the recorder in backlash_msgs/RecordBatch messages on record_batch, "
+                 "one batch once its oldest message is this old (the recorder's from_batches parameter then "
+                 "takes those topics from there, with no reader of its own on them); a topic with no "
+                 "reader is then not published on DDS at all; 0 = off", unit="s", ge=0.0, le=10.0)
+
 RECEIVE = P("receive", "executor", "how the node, run as its own process, receives the messages it waits "
             "for: executor = callbacks on the EventsExecutor; waitset = the node's loop waits on an rcl "
             "wait set and takes each message itself (no consistent difference measured here: "
@@ -96,7 +102,7 @@ RECEIVE = P("receive", "executor", "how the node, run as its own process, receiv
 #: name -> the one specification of each shared parameter
 SHARED = {s.name: s for s in (AUTOSTART, CLOCK, SCENARIO, PERIOD, STEPS, INITIAL_TORQUE, WAIT_FOR_PROFILE, MAX_TORQUE,
                               MAX_LOAD_TORQUE, DIAGNOSTICS_PERIOD, ACK_TIMEOUT, ACK_EVERY, CONTROL_DELAY,
-                              RECEIVE, THREAD_PRIORITY, CPU_AFFINITY, LOCK_MEMORY)}
+                              RECEIVE, RECORD_BATCH, THREAD_PRIORITY, CPU_AFFINITY, LOCK_MEMORY)}
 #: the real-time scheduling parameters, in the order the nodes declare them
 REALTIME = (THREAD_PRIORITY, CPU_AFFINITY, LOCK_MEMORY)
 

@@ -5,12 +5,13 @@ machines (docs/BENCHMARKS.md); taking a pending message from the subscription di
 1 us when there is none and 4-5 us for raw bytes. :class:`BareSubscription` is a subscription the
 node's executor does not know about (created below rclpy's ``Node.create_subscription``, so no
 executor ever takes from it): the loop calls :meth:`BareSubscription.take` (or waits for it with
-:class:`Waiter`). :class:`BareInput` is :class:`backlash_common.topics.InputSubscription` (a
+:class:`Waiter`). :class:`BareInput` is :class:`backlash_common.input_subscription.InputSubscription` (a
 transient-local and a volatile subscription, each message passed on once) taken the same way.
 """
 from __future__ import annotations
 
 from . import topics as T
+from .input_subscription import InputSubscription
 
 
 def _rclpy():
@@ -47,7 +48,7 @@ class BareSubscription:
             pass
 
 
-class BareInput(T.InputSubscription):
+class BareInput(InputSubscription):
     """An input topic (latched and volatile publishers, see InputSubscription) taken by
     :meth:`drain` from the node's loop instead of by an executor."""
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 import re
-from collections import OrderedDict
 from dataclasses import dataclass
 
 from backlash_msgs.msg import ControllerState, GearEvent, GearEvents, GearState
@@ -56,6 +55,8 @@ class Names:
     #: controller's estimate; the nodes publish them only then (docs/INTERFACES.md)
     GROUND_TRUTH_JOINT_STATES: str
     ESTIMATED_JOINT_STATES: str
+    #: the nodes' batches of what they published, for the recorder (record_batch; not recorded)
+    RECORD_BATCH: str
     CLOCK: str = CLOCK
     DIAGNOSTICS: str = DIAGNOSTICS
 
@@ -70,7 +71,8 @@ class Names:
 REL = Names(namespace="", JOINT_STATES="joint_states", GEAR_STATE="gear_state", GEAR_EVENTS="gear_events",
             MOTOR_TORQUE_COMMAND="motor_torque_command", SPEED_REFERENCE="speed_reference",
             LOAD_TORQUE="load_torque", CONTROLLER_STATE="controller_state", PROFILE_HORIZON="profile_horizon",
-            GROUND_TRUTH_JOINT_STATES="ground_truth/joint_states", ESTIMATED_JOINT_STATES="estimated_joint_states")
+            GROUND_TRUTH_JOINT_STATES="ground_truth/joint_states", ESTIMATED_JOINT_STATES="estimated_joint_states",
+            RECORD_BATCH="record_batch")
 
 _REL_TYPES = {
     REL.JOINT_STATES: "sensor_msgs/msg/JointState",
@@ -83,12 +85,22 @@ _REL_TYPES = {
     REL.PROFILE_HORIZON: "backlash_msgs/msg/ProfileHorizon",
     REL.GROUND_TRUTH_JOINT_STATES: "sensor_msgs/msg/JointState",
     REL.ESTIMATED_JOINT_STATES: "sensor_msgs/msg/JointState",
+    REL.RECORD_BATCH: "backlash_msgs/msg/RecordBatch",
     CLOCK: "rosgraph_msgs/msg/Clock",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
 }
 
 
 _GROUND_TRUTH = REL.GROUND_TRUTH_JOINT_STATES
+#: the per-sample topics: with ``record_batch`` plant and controller hand what they publish on them
+#: to the recorder in batches, and the recorder takes them from there (relative names, /clock global)
+BATCHED = (REL.JOINT_STATES, REL.GEAR_STATE, REL.GEAR_EVENTS, REL.MOTOR_TORQUE_COMMAND, REL.CONTROLLER_STATE,
+           REL.GROUND_TRUTH_JOINT_STATES, REL.ESTIMATED_JOINT_STATES, CLOCK)
+
+
+def batched(topic: str) -> bool:
+    """Whether ``topic`` (any of its names) is one of the per-sample topics of :data:`BATCHED`."""
+    return relative_name(topic) in BATCHED
 
 
 class NamespaceError(ConfigError):
@@ -176,6 +188,7 @@ CONTROLLER_STATE = ROOT.CONTROLLER_STATE
 PROFILE_HORIZON = ROOT.PROFILE_HORIZON
 GROUND_TRUTH_JOINT_STATES = ROOT.GROUND_TRUTH_JOINT_STATES
 ESTIMATED_JOINT_STATES = ROOT.ESTIMATED_JOINT_STATES
+RECORD_BATCH = ROOT.RECORD_BATCH
 
 #: topic (root namespace) -> ROS type name, for every recorded topic of the stack with ideal
 #: sensors (the default); for other namespaces use type_of()
@@ -203,15 +216,20 @@ EVENT_KIND_NAMES = {v: k for k, v in EVENT_KINDS.items()}
 SAMPLE_DEPTH = 20000
 #: keep-last depth of /profile_horizon (only the latest matters)
 HORIZON_DEPTH = 10
+#: keep-last depth of record_batch (transient-local: a recorder that matches late gets them): 10 s
+#: at the default 50 ms per batch
+RECORD_BATCH_DEPTH = 200
 
 
 def qos(topic: str):
     """QoS profile for ``topic`` (any of its names): reliable, keep-last SAMPLE_DEPTH (/diagnostics
-    1000, profile_horizon HORIZON_DEPTH); transient-local for the profiles and profile_horizon."""
+    1000, profile_horizon HORIZON_DEPTH, record_batch RECORD_BATCH_DEPTH); transient-local for the
+    profiles, profile_horizon and record_batch."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     rel = relative_name(topic)
-    depth = 1000 if rel == DIAGNOSTICS else HORIZON_DEPTH if rel == REL.PROFILE_HORIZON else SAMPLE_DEPTH
-    durability = (DurabilityPolicy.TRANSIENT_LOCAL if rel in _LATCHED_REL
+    depth = {DIAGNOSTICS: 1000, REL.PROFILE_HORIZON: HORIZON_DEPTH, REL.RECORD_BATCH: RECORD_BATCH_DEPTH}.get(
+        rel, SAMPLE_DEPTH)
+    durability = (DurabilityPolicy.TRANSIENT_LOCAL if rel in _LATCHED_REL or rel == REL.RECORD_BATCH
                   else DurabilityPolicy.VOLATILE)
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.RELIABLE, durability=durability)
@@ -424,76 +442,3 @@ def parse_gear_events(msg):
         except (KeyError, ValueError) as exc:
             raise MessageError(f"{GEAR_EVENTS}: malformed event status {kv}: {exc}") from None
     return out
-
-
-# ------------------------------------------------------- input subscriptions
-class InputSubscription:
-    """An input topic that accepts transient-local *and* volatile publishers.
-
-    The profile inputs (``speed_reference``, ``load_torque``, ``profile_horizon``) are published
-    transient-local by the profile node, so that a late joiner gets the latched values. A
-    transient-local subscription does not match a volatile publisher (``ros2 topic pub`` and any
-    default-QoS publisher: its messages would never arrive), and a volatile one gets no history.
-    So each input has two raw subscriptions on the same topic: transient-local (matches only
-    transient-local publishers, with their history) and volatile (matches every reliable
-    publisher, live messages only). A message of a transient-local publisher arrives on both:
-    the second delivery of the same serialized sample is dropped, so ``callback`` and the
-    counters behind it see each message once. (Dropping it is also harmless in itself: the
-    receivers keep profile values keyed by stamp.)
-    """
-
-    __slots__ = ("subscriptions", "duplicates", "malformed", "_type", "_callback", "_pending", "_window",
-                 "_deserialize", "_on_error", "_name")
-
-    def __init__(self, node, msg_type, name: str, callback, window: int = 256, on_error=None):
-        from rclpy.qos import DurabilityPolicy, QoSProfile
-        from rclpy.serialization import deserialize_message
-        self._type = msg_type
-        self._callback = callback
-        self._deserialize = deserialize_message
-        self._window = window
-        self._name = name
-        self.malformed = 0
-        self._on_error = on_error       # on_error(MessageError) for bytes that do not deserialize
-        # per subscription: serialized messages delivered by it and not (yet) by the other
-        self._pending = (OrderedDict(), OrderedDict())
-        self.duplicates = 0
-        latched = qos(name)
-        volatile = QoSProfile(history=latched.history, depth=latched.depth,
-                              reliability=latched.reliability, durability=DurabilityPolicy.VOLATILE)
-        self.subscriptions = tuple(
-            node.create_subscription(msg_type, name, self._receiver(i), q, raw=True)
-            for i, q in enumerate((latched, volatile)))
-
-    def _receiver(self, i: int):
-        def on_raw(raw: bytes) -> None:
-            self._on(i, raw)
-        return on_raw
-
-    def _on(self, i: int, raw: bytes) -> None:
-        other = self._pending[1 - i]
-        n = other.get(raw)
-        if n:
-            if n == 1:
-                del other[raw]
-            else:
-                other[raw] = n - 1
-            self.duplicates += 1
-            return
-        mine = self._pending[i]
-        mine[raw] = mine.get(raw, 0) + 1
-        mine.move_to_end(raw)
-        if len(mine) > self._window:
-            mine.popitem(last=False)      # delivered once only (history, or a volatile publisher)
-        try:
-            msg = self._deserialize(raw, self._type)
-        except Exception as exc:   # noqa: BLE001 - bytes that are no message must not stop the node
-            self.malformed += 1
-            if self._on_error is not None:
-                self._on_error(MessageError(f"{self._name}: cannot deserialize {len(raw)} bytes: {exc}"))
-            return
-        self._callback(msg)
-
-    def get_publisher_count(self) -> int:
-        """Publishers matched by either subscription (a transient-local one matches both)."""
-        return max(s.get_publisher_count() for s in self.subscriptions)

@@ -53,6 +53,7 @@ from backlash_common.cdr import (CdrTemplate, ClockTemplate, GearStateCdr, gear_
                                  parse_motor_torque_command_raw)
 from backlash_common.command_gate import CommandGate
 from backlash_common.diagnostics import diag_array, diag_status, flatten
+from backlash_common.input_subscription import InputSubscription
 from backlash_common import node_parameters as N
 from backlash_common.managed_node import ManagedNode, declare_once
 from backlash_common.refusals import Refusals
@@ -118,11 +119,13 @@ PARAMS = (
       "(clock_nanosleep), commands taken without an executor; timer = a 4 kHz rclpy timer (what a "
       "plant spun by someone else's executor, e.g. in-process, always gets)", choices=WALL_LOOPS),
     N.RECEIVE,
+    N.RECORD_BATCH,
     P("max_catchup", 400, "wall clock: at most this many steps in one late tick (each published); "
       "older missed periods are dropped from the timeline (counted)", ge=1, le=100000),
     P("catchup_publish", 8, "wall clock: a tick more than this many periods late steps the missed "
       "samples but publishes only the newest (counted: unpublished_samples), so that the plant catches "
-      "up; 0 = publish every sample", ge=0, le=100000),
+      "up (with record_batch the others still go to the recorder: the bag has every sample); 0 = "
+      "publish every sample", ge=0, le=100000),
     P("gear_state_every", 40, "wall clock: publish gear_state every this many samples and on every "
       "mode change (1 = every sample; the sim clock publishes every sample)", ge=1, le=100000),
     N.DIAGNOSTICS_PERIOD,
@@ -277,6 +280,13 @@ class PlantNode(Refusals, ManagedNode):
         self.pub_events = pub(GearEvents, R.GEAR_EVENTS, T.qos(R.GEAR_EVENTS))
         self.pub_diag = pub(DiagnosticArray, R.DIAGNOSTICS, T.qos(R.DIAGNOSTICS))
         self.pub_clock = (pub(ClockMsg, R.CLOCK, T.qos(R.CLOCK)) if self.sim and p["publish_clock"] else None)
+        # record_batch: the per-sample topics also go to the recorder in batches
+        self.tap = self.record_tap(p["record_batch"])
+        if self.tap is not None:
+            w = self.tap.wrap
+            self.pub_js, self.pub_gear, self.pub_events = w(self.pub_js), w(self.pub_gear), w(self.pub_events)
+            if self.pub_clock is not None:
+                self.pub_clock = w(self.pub_clock)
         self.sub_horizon = None
         self._bare = []
         if self.bare_loop:
@@ -296,11 +306,11 @@ class PlantNode(Refusals, ManagedNode):
         else:
             self.sub_cmd = self.create_subscription(JointState, R.MOTOR_TORQUE_COMMAND, self._on_command,
                                                     T.qos(R.MOTOR_TORQUE_COMMAND), raw=True)
-            self.sub_load = T.InputSubscription(self, JointState, R.LOAD_TORQUE, self._on_load,
+            self.sub_load = InputSubscription(self, JointState, R.LOAD_TORQUE, self._on_load,
                                     on_error=self._refuser("rejected_load"))
             self._inputs = []
             if self.wait_profile:
-                self.sub_horizon = T.InputSubscription(self, ProfileHorizon, R.PROFILE_HORIZON, self._on_horizon,
+                self.sub_horizon = InputSubscription(self, ProfileHorizon, R.PROFILE_HORIZON, self._on_horizon,
                                        on_error=self._refuser("rejected_load"))
         # one commander (backlash_common.command_gate): the graph is read per command (3 us)
         self.gate = CommandGate(self.sub_cmd.get_publisher_count, self._command_publishers,
@@ -315,6 +325,8 @@ class PlantNode(Refusals, ManagedNode):
         if self.enc is not None:
             self.pub_truth = self.create_lifecycle_publisher(JointState, R.GROUND_TRUTH_JOINT_STATES,
                                                    T.qos(R.GROUND_TRUTH_JOINT_STATES))
+            if self.tap is not None:
+                self.pub_truth = self.tap.wrap(self.pub_truth)
             if not sc.sensors.measures_load:     # joint_states [motor]: position, velocity, effort
                 self._t_js_motor = CdrTemplate(T.measured_joint_states(0, 0.0, np.nan, 0.0, np.nan, 0.0, 0.0),
                                                [("position", 0), ("velocity", 0), ("effort", 0)])
@@ -364,6 +376,8 @@ class PlantNode(Refusals, ManagedNode):
         self.get_logger().warning(f"inactive at t = {self.t_ns * 1e-9:.6f} s (sample {self.k}): not stepping, "
                                   f"zero torque, commands refused")
         self.publish_diagnostics(full=False)
+        if self.tap is not None:
+            self.tap.flush()
 
     def release(self) -> None:
         """on_cleanup / on_shutdown (and a failed configure): every publisher, subscription and
@@ -372,7 +386,7 @@ class PlantNode(Refusals, ManagedNode):
         self._house_timer = self._wall_timer = None
         self._bare = []
         for name in ("pub_js", "pub_gear", "pub_events", "pub_diag", "pub_clock", "pub_truth", "sub_cmd",
-                     "sub_load", "sub_horizon"):
+                     "sub_load", "sub_horizon", "tap"):
             self.destroy_entities(getattr(self, name, None))
             setattr(self, name, None)
 
@@ -496,6 +510,8 @@ class PlantNode(Refusals, ManagedNode):
     def _housekeeping(self) -> None:
         if self.done:
             return
+        if self.tap is not None:
+            self.tap.poll()
         self._check_commander(self.gate.refresh())
         now = time.monotonic_ns()
         if not self.started:
@@ -738,8 +754,15 @@ class PlantNode(Refusals, ManagedNode):
             self.t_ns = self.k * pns
             if quiet and i < todo - 1 and not (self.steps and self.k >= self.steps):
                 # far behind: step, do not publish (counted); publishing costs most of a period,
-                # so a plant publishing every missed sample fell further behind until it collapsed
+                # so a plant publishing every missed sample fell further behind until it collapsed.
+                # With record_batch the sample still goes into the recorder's batch (microseconds)
                 self.n["unpublished_samples"] += 1
+                if self.tap is not None:
+                    self.tap.muted = True
+                    try:
+                        self._publish_sample()
+                    finally:
+                        self.tap.muted = False
             else:
                 self._publish_sample()
             if self.steps and self.k >= self.steps:
@@ -838,6 +861,8 @@ class PlantNode(Refusals, ManagedNode):
         if self._wall_timer is not None:
             self._wall_timer.cancel()
         self.get_logger().info(f"done: {self.k} steps, t = {self.t_ns * 1e-9:.6f} s")
+        if self.tap is not None:
+            self.tap.flush()
         self.publish_diagnostics()
 
     # ================================================================ reporting
@@ -907,8 +932,11 @@ class PlantNode(Refusals, ManagedNode):
             return
         if self.active:
             self.publish_diagnostics()
+        if self.tap is not None:
+            self.tap.flush()
         if not wait_acked([self.pub_js, self.pub_gear, self.pub_events, self.pub_diag]
                           + ([self.pub_truth] if self.pub_truth is not None else [])
+                          + ([self.tap.publisher] if self.tap is not None else [])
                           + ([self.pub_clock] if self.pub_clock is not None else []), self.cfg["ack_timeout"]):
             self.get_logger().warning("some readers did not acknowledge every sample before exit")
         st = self.stats()

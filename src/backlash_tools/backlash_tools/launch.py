@@ -52,8 +52,11 @@ NODE_MODULES = {"plant": "backlash_plant.plant_node", "profile": "backlash_tools
                 "recorder": "backlash_tools.recorder_node", **CONTROLLER_MODULES}
 START_DELAY = 0.25        # s the plant waits after its subscribers are matched
 GRACE = 0.5               # s between the plant's last sample and stopping the recorder
+#: s: plant and controller hand the per-sample topics to the recorder in batches this old at most
+#: (node parameter record_batch): 20 batches a second per node instead of 4000 messages per topic
+RECORD_BATCH = 0.05
 LOOP_NICE = 5             # niceness of plant, controller and profile on the sim clock (recorder: 0)
-#: subscriptions a node has on each profile input (topics.InputSubscription: latched + volatile)
+#: subscriptions a node has on each profile input (input_subscription.InputSubscription: latched + volatile)
 INPUT_SUBS = 2
 #: wall clock: SCHED_FIFO priorities (ros2_control's default 50 for the lowest), plant above
 #: controller above profile; the recorder stays at normal priority (it is buffered)
@@ -116,10 +119,12 @@ class NodePlan:
 
 def plan(scenario_path: str, controller: str, out, *, clock: str = "sim", delay: int = 0, namespace: str = "/",
          record: bool = True, config=None, solver=None, realtime: bool = True, node_params=None,
-         cpus=None) -> list:
+         cpus=None, record_batch: bool = True) -> list:
     """The nodes of a run, in start order (recorder, controller, plant, profile): :class:`NodePlan`
     each. ``delay``: the resolved computational delay; ``cpus``: the CPUs to pin to on the wall
-    clock (None: this process's affinity); ``node_params``: {role: {parameter: value}} added last."""
+    clock (None: this process's affinity); ``node_params``: {role: {parameter: value}} added last;
+    ``record_batch``: the recorder takes the per-sample topics from the nodes' batches (false: it
+    subscribes them, a second reader on each; benchmarks compare the two)."""
     extra = {k: dict(v) for k, v in (node_params or {}).items()}
     ns = namespace
     remaps = {} if ns == "/" else {"__ns": ns}
@@ -127,6 +132,8 @@ def plan(scenario_path: str, controller: str, out, *, clock: str = "sim", delay:
     sim = clock == "sim"
     rt = (lambda role: realtime_params(role, cpus)) if (realtime and not sim) else (lambda role: {})
     rec = 1 if record else 0
+    batch = bool(record and record_batch)
+    direct = 0 if batch else rec         # the recorder is a reader of the per-sample topics
     # sim clock: the loop runs below the recorder's priority, so that on a busy machine the
     # scheduler slows the lockstep loop rather than starving the recorder (whose reader
     # histories would overflow: lost samples); wall clock: real time, everyone equal
@@ -134,13 +141,20 @@ def plan(scenario_path: str, controller: str, out, *, clock: str = "sim", delay:
     common = {"scenario": scenario_path, "clock": clock, "control_delay": delay}
     out_plan = []
     if record:
+        # (with batches /clock comes in them: the recorder's log times are the stamps anyway)
+        rparams = {"use_sim_time": sim and publish_clock and not batch}
+        if batch:
+            rparams["from_batches"] = True
         out_plan.append(NodePlan("recorder", "recorder", NODE_MODULES["recorder"],
-                                 dict({"use_sim_time": sim and publish_clock}, **extra.get("recorder", {})),
+                                 dict(rparams, **extra.get("recorder", {})),
                                  extra=["-o", str(out)], remaps=remaps, managed=False))
     # sample 0 is answered only once the controller's own writers have matched their readers (the
-    # plant; the recorder): a command published before the match would be lost to the recorder
-    cparams = dict(common, autostart=False, wait_for_profile=True, wait_for_command_subscribers=1 + rec,
-                   wait_for_state_subscribers=rec)
+    # plant; a recorder reading them): a command published before the match would be lost to it
+    # (batches are transient-local: a recorder that matches late still gets them)
+    cparams = dict(common, autostart=False, wait_for_profile=True, wait_for_command_subscribers=1 + direct,
+                   wait_for_state_subscribers=direct)
+    if batch:
+        cparams["record_batch"] = RECORD_BATCH
     cparams.update(rt("controller"))
     if config is not None:
         cparams["config"] = config
@@ -150,8 +164,10 @@ def plan(scenario_path: str, controller: str, out, *, clock: str = "sim", delay:
     out_plan.append(NodePlan("controller", controller, CONTROLLER_MODULES[controller], cparams, remaps=remaps,
                              nice=loop_nice))
     # wait_for_profile: lockstep on the sim clock; on the wall clock it only delays the start
-    pparams = dict(common, autostart=False, wait_for_profile=True, wait_for_subscribers=1 + rec,
+    pparams = dict(common, autostart=False, wait_for_profile=True, wait_for_subscribers=1 + direct,
                    start_delay=START_DELAY, exit_when_done=True)
+    if batch:
+        pparams["record_batch"] = RECORD_BATCH
     pparams.update(rt("plant"))
     if not publish_clock:
         pparams["publish_clock"] = False
@@ -208,14 +224,15 @@ def check_choices(controller: str, config, solver) -> None:
 
 def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim", timeout=None,
         domain_id=None, logs=None, record=True, progress=None, pin_cpus=False, namespace="/",
-        control_delay=None, realtime=True, node_params=None, recorder_priority=0) -> dict:
+        control_delay=None, realtime=True, node_params=None, recorder_priority=0, record_batch=True) -> dict:
     """Run ``scenario`` through the nodes in ``namespace``; returns a dict of run facts (steps,
     wall time, exit codes, the control delay, the host's CPU steal over the plant's run ...).
     ``control_delay``: as ``--control-delay`` (None: the scenario's; wall clock >= 1);
     ``realtime`` (wall clock): the nodes' real-time parameters (:func:`realtime_params`);
     ``node_params``: {role: {parameter: value}} added last (benchmarks: ``wall_loop``,
     ``trigger`` ...; roles plant, controller, profile, recorder); ``recorder_priority``: SCHED_FIFO
-    priority of the recorder on the wall clock with ``realtime`` (0: normal, the default). RunError if the run failed;
+    priority of the recorder on the wall clock with ``realtime`` (0: normal, the default);
+    ``record_batch``: as :func:`plan`. RunError if the run failed;
     KeyboardInterrupt on SIGINT/SIGTERM (every node stopped, the bag closed)."""
     check_choices(controller, config, solver)
     delay = resolve_delay(scenario, clock, control_delay)
@@ -249,7 +266,7 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
     orch = Orchestra(env, log_dir)
     graph = None
     facts = {"clock": clock, "controller": controller, "domain_id": domain_id, "namespace": ns,
-             "log_dir": str(log_dir), "control_delay": delay}
+             "log_dir": str(log_dir), "control_delay": delay, "record_batch": bool(record and record_batch)}
     from backlash_common.stats import StealMeter
     steal = StealMeter()
     ok = False
@@ -263,7 +280,7 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
     try:
         nodes = {p.role: p for p in plan(sc_path, controller, out, clock=clock, delay=delay, namespace=ns,
                                          record=record, config=config, solver=solver, realtime=realtime,
-                                         node_params=extra)}
+                                         node_params=extra, record_batch=record_batch)}
         sim = clock == "sim"
         rec = 1 if record else 0
 
@@ -306,14 +323,18 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
         if not graph.transition({"controller": managed["controller"]}, "activate", orch, deadline)["controller"]:
             raise RunError(f"{controller} did not activate:\n{ctrl_child.tail()}")
         n_ref, n_tl, n_h = reader_counts(record)
-        rec_topics = (N.GEAR_STATE, N.CONTROLLER_STATE, N.GEAR_EVENTS)
-        if not scenario.sensors.ideal:   # the truth and the estimate are recorded from their first sample
+        batch = bool(record and record_batch)
+        direct = 0 if batch else rec
+        rec_topics = (N.GEAR_STATE, N.CONTROLLER_STATE, N.GEAR_EVENTS) if direct else ()
+        if direct and not scenario.sensors.ideal:   # the truth and the estimate are recorded from their first sample
             rec_topics += (N.GROUND_TRUTH_JOINT_STATES, N.ESTIMATED_JOINT_STATES)
-        # (the plant reads the commands too: the recorder's reader is the second; it starts
+        # (the plant reads the commands too: a recorder's reader is the second; it starts
         # after the others are configured, so the wait must see it on every topic it records)
-        wait_for(lambda: (graph.subscribers(N.JOINT_STATES) >= 1 + rec
+        wait_for(lambda: (graph.subscribers(N.JOINT_STATES) >= 1 + direct
+                          and graph.subscribers(N.RECORD_BATCH) >= batch
+                          and graph.publishers(N.RECORD_BATCH) >= 2 * batch
                           and graph.publishers(N.MOTOR_TORQUE_COMMAND) >= 1
-                          and graph.subscribers(N.MOTOR_TORQUE_COMMAND) >= 1 + rec
+                          and graph.subscribers(N.MOTOR_TORQUE_COMMAND) >= 1 + direct
                           and graph.subscribers(N.SPEED_REFERENCE) >= n_ref
                           and graph.subscribers(N.LOAD_TORQUE) >= n_tl
                           and graph.subscribers(N.PROFILE_HORIZON) >= n_h

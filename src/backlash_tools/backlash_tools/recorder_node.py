@@ -17,6 +17,9 @@ Parameters
                              The bag holds the resolved (absolute) names.
     ``log_time`` (string)    ``stamp`` (default) or ``receive``, see below.
     ``use_sim_time`` (bool)  follow /clock for receive times.
+    ``from_batches`` (bool)  take the per-sample topics (topics.BATCHED) from the nodes' batches on
+                             ``record_batch`` (their parameter ``record_batch``) instead of
+                             subscribing them; default false. See below.
 
 Log time. With ``log_time:=stamp`` the MCAP log time of a message whose first field is a
 ``std_msgs/Header`` or a ``builtin_interfaces/Time`` (every topic of the stack, /clock included)
@@ -30,6 +33,13 @@ QoS. Reliable, keep-last topics.SAMPLE_DEPTH (20000: 5 s at 4 kHz), transient-lo
 If a publisher turns out to offer an incompatible QoS (best effort, or volatile on a latched topic)
 the subscription is recreated to match all publishers, as rosbag2 does. The offered QoS profiles
 stored per topic are the publishers' (read from the graph at the first message).
+
+Batches. With ``from_batches:=true`` the recorder has no reader on the per-sample topics: plant and
+controller hand it what they published there in backlash_msgs/RecordBatch messages at a low rate
+(backlash_common.record_batch), and it writes every entry as the message it is, on its own topic,
+with its log time as above and the node's publication time. A gap in a node's entries (a lost
+batch) is counted (``lost_entries``) and said once. The bag is the one the direct readers would
+have written; on a small machine they cost the real-time loop more than it can spare.
 
 Subscriptions are raw (serialized): messages are written as received, never deserialized. The node
 spins on an EventsExecutor with a timeout in a loop (its spin without a timeout is broken in the
@@ -77,6 +87,9 @@ PARAMS = (
       choices=("stamp", "receive")),
     P("namespace", "", "namespace the relative names in topics are resolved in (the stack's topics "
       "of that namespace by default); empty: the node's own (--ros-args -r __ns:=/drive2)"),
+    P("from_batches", False, "take the per-sample topics (joint_states, gear_state, gear_events, "
+      "motor_torque_command, controller_state, the sensor topics, /clock) from the nodes' batches on "
+      "record_batch (node parameter record_batch) instead of subscribing them"),
 )
 
 
@@ -132,8 +145,21 @@ class RecorderNode(Node):
         self._sub_qos: Dict[str, QoSProfile] = {}
         self._registered: set = set()
         self._last_poll = 0.0
+        #: record_batch: the topics taken from the batches, and per batch source the next entry
+        self.batched = {t for t in self.topics if p["from_batches"] and T.batched(t)}
+        self.lost_entries = 0
+        self.foreign_entries = 0
+        self._next_entry: Dict[str, int] = {}
+        self._batch_sub = None
+        self._stamp_offsets: Dict[str, Optional[int]] = {}
+        if self.batched:
+            name = T.resolve(T.REL.RECORD_BATCH, self.namespace)
+            from backlash_msgs.msg import RecordBatch
+            self._batch_sub = self.create_subscription(RecordBatch, name, self._on_batch, T.qos(name), raw=True)
+            for topic in self.batched:
+                self._types[topic] = T.type_of(topic)
         for topic in self.topics:
-            if T.type_of(topic) is not None:
+            if T.type_of(topic) is not None and topic not in self.batched:
                 self._subscribe(topic, T.type_of(topic), _default_qos(topic))
         self.poll(force=True)
         self.get_logger().info(f"recording {len(self.topics)} topics into {self.writer.path}")
@@ -182,6 +208,52 @@ class RecorderNode(Node):
 
         return on_message
 
+    def _on_batch(self, raw: bytes) -> None:
+        """A RecordBatch: each entry of a recorded topic written as it was published."""
+        from backlash_common.record_batch import decode
+        if self.error is not None:
+            return
+        try:
+            batch = decode(raw)
+        except T.MessageError as exc:
+            self.foreign_entries += 1
+            self.get_logger().error(f"record_batch: refused: {exc}")
+            return
+        expected = self._next_entry.get(batch.source, 0)
+        if batch.first != expected:
+            lost = batch.first - expected
+            if lost > 0:
+                self.lost_entries += lost
+            self.get_logger().error(f"record_batch: {batch.source}: entries {expected} to {batch.first - 1} "
+                                    f"lost" if lost > 0 else f"record_batch: {batch.source}: entry "
+                                    f"{batch.first} again (expected {expected})")
+        self._next_entry[batch.source] = batch.first + len(batch)
+        use_stamp = self._use_stamp
+        unpack = struct.unpack_from
+        offsets = self._stamp_offsets
+        try:
+            for topic, t_pub, data in batch.entries():
+                if topic not in self.batched:
+                    self.foreign_entries += 1
+                    continue
+                offset = offsets.get(topic)
+                if offset is None:
+                    offset = offsets[topic] = stamp_offset(self._types[topic])
+                log_time = -1
+                if use_stamp and offset is not None and len(data) >= 12:
+                    sec, nsec = unpack("<iI" if data[1] else ">iI", data, offset)
+                    log_time = sec * 1_000_000_000 + nsec
+                if log_time < 0:
+                    log_time = t_pub
+                if topic not in self._registered:
+                    self._register(topic)
+                self.writer.write(topic, data, log_time, t_pub)
+                self.counts[topic] += 1
+        except BagError as exc:
+            self.error = str(exc)
+            self.stop_requested = True
+            self.get_logger().error(self.error)
+
     def _register(self, topic: str) -> None:
         """Add the bag channel, with the publishers' offered QoS profiles, at the first message."""
         profiles = []
@@ -214,7 +286,7 @@ class RecorderNode(Node):
         if not force and now - self._last_poll < GRAPH_POLL_PERIOD:
             return
         self._last_poll = now
-        pending = [t for t in self.topics if t not in self._subs]
+        pending = [t for t in self.topics if t not in self._subs and t not in self.batched]
         if pending:
             types = dict(self.get_topic_names_and_types())
             for topic in pending:
@@ -243,12 +315,13 @@ class RecorderNode(Node):
     # ----------------------------------------------------------------- close
     def close(self) -> Dict[str, int]:
         """Close the bag (complete MCAP and metadata.yaml); returns messages per topic."""
-        for sub in list(self._subs.values()):
+        for sub in list(self._subs.values()) + ([self._batch_sub] if self._batch_sub is not None else []):
             try:
                 self.destroy_subscription(sub)
             except Exception:  # noqa: BLE001 - context may already be shut down
                 pass
         self._subs.clear()
+        self._batch_sub = None
         self.writer.close()
         return dict(self.counts)
 
@@ -257,13 +330,15 @@ class RecorderNode(Node):
         lines = [f"recorded {sum(self.counts.values())} messages into {self.writer.path}:"]
         for topic, n in self.counts.items():
             lines.append(f"  {topic:<{width}}  {n:>9}")
+        if self.batched:
+            lines.append(f"  from batches: {', '.join(sorted(self.batched))}; lost entries {self.lost_entries}")
         return "\n".join(lines)
 
 
 def _parse_args(argv: List[str]):
     p = argparse.ArgumentParser(
         prog="recorder_node", description="Record topics into a rosbag2-compatible MCAP bag. "
-        "ROS parameters (after --ros-args): output, topics, log_time, namespace, use_sim_time.")
+        "ROS parameters (after --ros-args): output, topics, log_time, namespace, from_batches, use_sim_time.")
     p.add_argument("-o", "--output", help="bag folder to create (overrides the output parameter)")
     p.add_argument("--namespace", metavar="NS", help="resolve relative topic names in NS (overrides the "
                    "namespace parameter; default: the node's namespace)")

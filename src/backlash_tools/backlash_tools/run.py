@@ -168,9 +168,11 @@ def _report(args, scenario, facts, read_trace) -> int:
     import numpy as np
     n_cmd = int(np.isfinite(trace.T_m).sum())
     # wall clock: a tick more than catchup_publish periods late steps the samples it missed but
-    # publishes only the newest (unpublished_samples, never on the wire): the bag is complete when
-    # it holds every sample the plant published
-    unpublished = int(plant.get("unpublished_samples") or 0) if args.clock == "wall" else 0
+    # publishes only the newest (unpublished_samples, never on the wire); they still reach the bag
+    # in the plant's batches (record_batch). Without batches the bag is complete when it holds
+    # every sample the plant published
+    unpublished = int(plant.get("unpublished_samples") or 0) if args.clock == "wall" and \
+        not facts.get("record_batch") else 0
     complete = (n_samples == n_expected - unpublished if unpublished else
                 n_samples == n_expected and n_cmd == scenario.n_steps)
     if args.json:

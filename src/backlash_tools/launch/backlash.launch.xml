@@ -13,7 +13,8 @@
     on the wall clock with realtime the plant is pinned to CPU 0 and the controller to CPU 1
     (backlash run does that when it may use two CPUs).
   The recorder writes an MCAP bag folder (out, which must not exist or be empty); record:=false
-  leaves it out. Paths: give the scenario as an absolute path.
+  leaves it out. Plant and controller hand it the per-sample topics in batches (record_batch 0.05 s,
+  backlash_tools.launch.RECORD_BATCH): it has no reader of its own on them. Paths: give the scenario as an absolute path.
 -->
 <launch>
   <arg name="scenario" description="scenario YAML (an absolute path, or the name of a file in scenarios/)"/>
@@ -36,7 +37,9 @@
     <push-ros-namespace namespace="$(var namespace)"/>
 
     <node pkg="backlash_tools" exec="recorder_node" name="recorder" args="-o $(var out)" if="$(var record)">
-      <param name="use_sim_time" value="$(eval '\'$(var clock)\' == \'sim\' and \'$(var namespace)\' == \'/\'')"/>
+      <!-- the per-sample topics come in the nodes' batches (record_batch), /clock too -->
+      <param name="use_sim_time" value="false"/>
+      <param name="from_batches" value="true"/>
     </node>
 
     <!-- the controller: MPC or PI, with or without the wall clock's real-time settings -->
@@ -47,8 +50,9 @@
       <param name="control_delay" value="$(var control_delay)"/>
       <param name="autostart" value="$(var autostart)"/>
       <param name="wait_for_profile" value="true"/>
-      <param name="wait_for_command_subscribers" value="$(eval '1 + $(var rec)')"/>
-      <param name="wait_for_state_subscribers" value="$(var rec)"/>
+      <param name="wait_for_command_subscribers" value="1"/>
+      <param name="wait_for_state_subscribers" value="0"/>
+      <param name="record_batch" value="$(eval '0.05 if $(var rec) else 0.0')"/>
       <param name="config" value="$(eval '\'$(var config)\' or \'paper-tuned\'')"/>
       <param name="solver" value="$(var solver)"/>
     </node>
@@ -59,8 +63,9 @@
       <param name="control_delay" value="$(var control_delay)"/>
       <param name="autostart" value="$(var autostart)"/>
       <param name="wait_for_profile" value="true"/>
-      <param name="wait_for_command_subscribers" value="$(eval '1 + $(var rec)')"/>
-      <param name="wait_for_state_subscribers" value="$(var rec)"/>
+      <param name="wait_for_command_subscribers" value="1"/>
+      <param name="wait_for_state_subscribers" value="0"/>
+      <param name="record_batch" value="$(eval '0.05 if $(var rec) else 0.0')"/>
       <param name="thread_priority" value="55"/>
       <param name="lock_memory" value="true"/>
       <param name="cpu_affinity" value="[1]"/>
@@ -74,8 +79,9 @@
       <param name="control_delay" value="$(var control_delay)"/>
       <param name="autostart" value="$(var autostart)"/>
       <param name="wait_for_profile" value="true"/>
-      <param name="wait_for_command_subscribers" value="$(eval '1 + $(var rec)')"/>
-      <param name="wait_for_state_subscribers" value="$(var rec)"/>
+      <param name="wait_for_command_subscribers" value="1"/>
+      <param name="wait_for_state_subscribers" value="0"/>
+      <param name="record_batch" value="$(eval '0.05 if $(var rec) else 0.0')"/>
       <param name="config" value="$(var config)"/>
     </node>
     <node pkg="backlash_pi" exec="pi_node" name="pi"
@@ -85,8 +91,9 @@
       <param name="control_delay" value="$(var control_delay)"/>
       <param name="autostart" value="$(var autostart)"/>
       <param name="wait_for_profile" value="true"/>
-      <param name="wait_for_command_subscribers" value="$(eval '1 + $(var rec)')"/>
-      <param name="wait_for_state_subscribers" value="$(var rec)"/>
+      <param name="wait_for_command_subscribers" value="1"/>
+      <param name="wait_for_state_subscribers" value="0"/>
+      <param name="record_batch" value="$(eval '0.05 if $(var rec) else 0.0')"/>
       <param name="thread_priority" value="55"/>
       <param name="lock_memory" value="true"/>
       <param name="cpu_affinity" value="[1]"/>
@@ -101,7 +108,8 @@
       <param name="control_delay" value="$(var control_delay)"/>
       <param name="autostart" value="$(var autostart)"/>
       <param name="wait_for_profile" value="true"/>
-      <param name="wait_for_subscribers" value="$(eval '1 + $(var rec)')"/>
+      <param name="wait_for_subscribers" value="1"/>
+      <param name="record_batch" value="$(eval '0.05 if $(var rec) else 0.0')"/>
       <param name="start_delay" value="0.25"/>
       <param name="exit_when_done" value="true"/>
       <param name="publish_clock" value="$(eval '\'$(var namespace)\' == \'/\'')"/>
@@ -112,7 +120,8 @@
       <param name="control_delay" value="$(var control_delay)"/>
       <param name="autostart" value="$(var autostart)"/>
       <param name="wait_for_profile" value="true"/>
-      <param name="wait_for_subscribers" value="$(eval '1 + $(var rec)')"/>
+      <param name="wait_for_subscribers" value="1"/>
+      <param name="record_batch" value="$(eval '0.05 if $(var rec) else 0.0')"/>
       <param name="start_delay" value="0.25"/>
       <param name="exit_when_done" value="true"/>
       <param name="thread_priority" value="60"/>
