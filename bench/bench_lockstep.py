@@ -16,7 +16,7 @@ The figure is the plant's own count: steps done / wall time from sample 0 to the
 steps/s (250 us per period). Each row gives its ratio to the EventsExecutor ping-pong measured in
 the same run.
 
-    .venv/bin/python bench/bench_lockstep.py [--steps N] [--repeat R] [--json] [--only one|proc|exe|pin|rec|recdirect|floor]
+    .venv/bin/python bench/bench_lockstep.py [--steps N] [--repeat R] [--json] [--only one,proc,exe,pin,rec,recdirect,floor]
 """
 from __future__ import annotations
 
@@ -127,7 +127,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=4000, help="steps per run (default 4000 = 1 s simulated)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--domain-id", type=int, default=int(os.environ.get("BENCH_DOMAIN_ID", "79")))
-    ap.add_argument("--only", choices=("one", "proc", "exe", "pin", "rec", "recdirect", "floor"), default=None)
+    ap.add_argument("--only", default=None, help="comma-separated set-ups: one, proc, exe, pin, rec, recdirect "
+                    "(floor: the floor only; it is measured in every run)")
     ap.add_argument("--controllers", default="pi,mpc")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
@@ -153,9 +154,7 @@ def main(argv=None) -> int:
                       f"max {r['max']:.0f})", flush=True)
     for kind in a.controllers.split(","):
         for label, key in setups:
-            if a.only and a.only != key:
-                continue
-            if a.only == "floor":
+            if a.only and key not in a.only.split(","):
                 continue
             vals = []
             for _ in range(a.repeat):

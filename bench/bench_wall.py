@@ -25,7 +25,10 @@ Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog)
     timer-pi                  the previous loop design: plant on a 4 kHz rclpy timer, controller
                               on its own 4 kHz timer (wall_loop:=timer, trigger:=timer)
     floor                     bench/wall_floor.py: the same loop with nothing in it (no physics, no
-                              controller, one topic each way), delay 2 and 1 from one run
+                              controller, one topic each way), delay 2 and 1 from one run, with a
+                              recorder reading both topics (a second reader on each)
+    floornorec                the same without the recorder: one reader per topic, as the stack
+                              has with record_batch
     long-pi, long-mpc         60 s: the paper's profile, then held (--seconds-long)
     longdirect-pi, -mpc       the same with the recorder's own readers (as direct-*)
     hog-pi, hog-mpc           paper_fig3 while a SCHED_FIFO 70 hog takes --hog of each CPU in 2 ms
@@ -136,7 +139,7 @@ def one_run(path: Path, kind: str, tmp: Path, domain: int, delay=None, realtime=
     return row
 
 
-def floor_run(seconds: float, tmp: Path, domain: int, recorder_fifo: int = 0) -> dict:
+def floor_run(seconds: float, tmp: Path, domain: int, recorder_fifo: int = 0, record: bool = True) -> dict:
     from backlash_tools.orchestration import Orchestra, node_env, use_fastdds_profile
     env, _ = node_env(domain)
     env.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", "SYNCHRONOUS")      # as backlash run --clock wall
@@ -146,10 +149,11 @@ def floor_run(seconds: float, tmp: Path, domain: int, recorder_fifo: int = 0) ->
     bag = tmp / f"floor_bag_{time.monotonic_ns()}"
     load = os.getloadavg()[0]
     try:
-        rec = orch.start("recorder", "backlash_tools.recorder_node", {}, extra=["-o", str(bag), "joint_states",
-                                                                                "motor_torque_command"])
-        if recorder_fifo:
-            rec.set_fifo(recorder_fifo)
+        if record:
+            rec = orch.start("recorder", "backlash_tools.recorder_node", {}, extra=["-o", str(bag), "joint_states",
+                                                                                    "motor_torque_command"])
+            if recorder_fifo:
+                rec.set_fifo(recorder_fifo)
         script = str(REPO / "bench" / "wall_floor.py")
         args = ["--seconds", str(seconds), "--domain", str(domain)]
         c = orch.start_argv("controller", [sys.executable, script, "controller", "--out", str(outc)] + args)
@@ -222,8 +226,9 @@ def main(argv=None) -> int:
                 t_end = time.monotonic() + a.wait_max
                 while os.getloadavg()[0] >= a.wait_load and time.monotonic() < t_end:
                     time.sleep(5)
-            if setup == "floor":
-                r = floor_run(a.floor_seconds, tmp, a.domain_id, recorder_fifo=int(kind or 0))
+            if setup in ("floor", "floornorec"):
+                r = floor_run(a.floor_seconds, tmp, a.domain_id, recorder_fifo=int(kind or 0),
+                              record=setup == "floor")
             elif setup in ("long", "longdirect"):
                 r = one_run(long_scenario(a.seconds_long, tmp), kind, tmp, a.domain_id,
                             record_batch=setup == "long")

@@ -301,6 +301,17 @@ def test_from_batches_writes_each_entry_on_its_topic_and_counts_a_lost_batch(tmp
             tap.flush()
             assert spin_until(ex, lambda: rec.counts[T.JOINT_STATES] == 6, 10.0)
             assert rec.lost_entries == 5
+            # a batch whose entries were written already (delivered again) adds nothing; bytes
+            # that are no batch are refused and counted
+            from array import array
+            from backlash_common.record_batch import encode
+            again = [serialize_message(T.joint_states(k * 250_000, [k, 0, 0, 0, 0], 0.0, 0.0)) for k in range(3)]
+            pub.publish(encode(0, "/test_batcher", 0, [T.JOINT_STATES], bytes(3), array("q", [1, 2, 3]),
+                               array("I", map(len, again)), b"".join(again)))
+            pub.publish(b"\x00\x01\x00\x00" + bytes(20))
+            assert spin_until(ex, lambda: rec.refused_batches == 1, 10.0)
+            spin_for(ex, 0.2)
+            assert rec.counts[T.JOINT_STATES] == 6 and rec.lost_entries == 5
         finally:
             counts = rec.close()
             rec.destroy_node()

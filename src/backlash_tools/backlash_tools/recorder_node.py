@@ -147,8 +147,9 @@ class RecorderNode(Node):
         self._last_poll = 0.0
         #: record_batch: the topics taken from the batches, and per batch source the next entry
         self.batched = {t for t in self.topics if p["from_batches"] and T.batched(t)}
-        self.lost_entries = 0
-        self.foreign_entries = 0
+        self.lost_entries = 0           # entries of a source's stream that never came (a lost batch)
+        self.skipped_entries = 0        # entries of topics this recorder does not record
+        self.refused_batches = 0        # record_batch messages that do not decode
         self._next_entry: Dict[str, int] = {}
         self._batch_sub = None
         self._stamp_offsets: Dict[str, Optional[int]] = {}
@@ -216,25 +217,26 @@ class RecorderNode(Node):
         try:
             batch = decode(raw)
         except T.MessageError as exc:
-            self.foreign_entries += 1
+            self.refused_batches += 1
             self.get_logger().error(f"record_batch: refused: {exc}")
             return
         expected = self._next_entry.get(batch.source, 0)
-        if batch.first != expected:
-            lost = batch.first - expected
-            if lost > 0:
-                self.lost_entries += lost
-            self.get_logger().error(f"record_batch: {batch.source}: entries {expected} to {batch.first - 1} "
-                                    f"lost" if lost > 0 else f"record_batch: {batch.source}: entry "
-                                    f"{batch.first} again (expected {expected})")
-        self._next_entry[batch.source] = batch.first + len(batch)
+        seen = 0                        # entries of this batch already written (delivered again)
+        if batch.first > expected:
+            self.lost_entries += batch.first - expected
+            self.get_logger().error(f"record_batch: {batch.source}: entries {expected} to {batch.first - 1} lost")
+        elif batch.first < expected:
+            seen = min(expected - batch.first, len(batch))
+        self._next_entry[batch.source] = max(expected, batch.first + len(batch))
         use_stamp = self._use_stamp
         unpack = struct.unpack_from
         offsets = self._stamp_offsets
         try:
-            for topic, t_pub, data in batch.entries():
+            for i, (topic, t_pub, data) in enumerate(batch.entries()):
+                if i < seen:
+                    continue
                 if topic not in self.batched:
-                    self.foreign_entries += 1
+                    self.skipped_entries += 1
                     continue
                 offset = offsets.get(topic)
                 if offset is None:
@@ -331,7 +333,8 @@ class RecorderNode(Node):
         for topic, n in self.counts.items():
             lines.append(f"  {topic:<{width}}  {n:>9}")
         if self.batched:
-            lines.append(f"  from batches: {', '.join(sorted(self.batched))}; lost entries {self.lost_entries}")
+            lines.append(f"  from batches: {', '.join(sorted(self.batched))}; lost entries {self.lost_entries}, "
+                         f"refused batches {self.refused_batches}")
         return "\n".join(lines)
 
 
