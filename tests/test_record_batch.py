@@ -23,19 +23,19 @@ def batches(draw):
     entries = draw(st.lists(st.tuples(st.integers(0, max(len(topics) - 1, 0)), st.integers(-2 ** 63, 2 ** 63 - 1),
                                       _MSG), max_size=0 if not topics else 20))
     return (draw(st.integers(0, 2 ** 31 - 1)) * 1_000_000_000 + draw(st.integers(0, 999_999_999)),
-            draw(_NAME), draw(st.integers(0, 2 ** 64 - 1)), topics, entries)
+            draw(_NAME), draw(st.integers(0, 2 ** 64 - 1)), draw(st.integers(0, 2 ** 64 - 1)), topics, entries)
 
 
-def _message(stamp, source, first, topics, entries) -> RecordBatch:
-    m = RecordBatch(source=source, first=first, topics=topics, topic=[e[0] for e in entries],
+def _message(stamp, source, stream, first, topics, entries) -> RecordBatch:
+    m = RecordBatch(source=source, stream=stream, first=first, topics=topics, topic=[e[0] for e in entries],
                     publish_time=[e[1] for e in entries], size=[len(e[2]) for e in entries],
                     data=list(b"".join(e[2] for e in entries)))
     m.header.stamp = T.stamp(stamp)
     return m
 
 
-def _ours(stamp, source, first, topics, entries) -> bytes:
-    return RB.encode(stamp, source, first, topics, bytes(e[0] for e in entries), array("q", [e[1] for e in entries]),
+def _ours(stamp, source, stream, first, topics, entries) -> bytes:
+    return RB.encode(stamp, source, stream, first, topics, bytes(e[0] for e in entries), array("q", [e[1] for e in entries]),
                      array("I", [len(e[2]) for e in entries]), b"".join(e[2] for e in entries))
 
 
@@ -51,19 +51,19 @@ def test_encode_is_the_canonical_cdr_of_rclpys_message(b):
 @settings(max_examples=80, deadline=None)
 @given(batches())
 def test_decode_reads_rclpys_bytes(b):
-    stamp, source, first, topics, entries = b
+    stamp, source, stream, first, topics, entries = b
     d = RB.decode(serialize_message(_message(*b)))
-    assert (d.stamp, d.source, d.first, d.topics) == (stamp, source, first, topics)
+    assert (d.stamp, d.source, d.stream, d.first, d.topics) == (stamp, source, stream, first, topics)
     assert list(d.entries()) == [(topics[i], t, m) for i, t, m in entries]
 
 
 def test_decode_refuses_what_does_not_add_up():
-    good = _ours(5, "/plant", 0, ["/joint_states"], [(0, 1, b"abc"), (0, 2, b"de")])
+    good = _ours(5, "/plant", 7, 0, ["/joint_states"], [(0, 1, b"abc"), (0, 2, b"de")])
     RB.decode(good)
-    bad_index = _ours(5, "/plant", 0, ["/joint_states"], [(1, 1, b"abc")])
+    bad_index = _ours(5, "/plant", 7, 0, ["/joint_states"], [(1, 1, b"abc")])
     with pytest.raises(T.MessageError, match="topic index 1 with 1 topics"):
         RB.decode(bad_index)
-    msg = _message(5, "/plant", 0, ["/joint_states"], [(0, 1, b"abc")])
+    msg = _message(5, "/plant", 7, 0, ["/joint_states"], [(0, 1, b"abc")])
     msg.size = [4]
     with pytest.raises(T.MessageError, match="sizes add up to 4 bytes, data has 3"):
         RB.decode(serialize_message(msg))

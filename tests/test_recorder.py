@@ -306,19 +306,28 @@ def test_from_batches_writes_each_entry_on_its_topic_and_counts_a_lost_batch(tmp
             from array import array
             from backlash_common.record_batch import encode
             again = [serialize_message(T.joint_states(k * 250_000, [k, 0, 0, 0, 0], 0.0, 0.0)) for k in range(3)]
-            pub.publish(encode(0, "/test_batcher", 0, [T.JOINT_STATES], bytes(3), array("q", [1, 2, 3]),
+            pub.publish(encode(0, "/test_batcher", tap.stream, 0, [T.JOINT_STATES], bytes(3), array("q", [1, 2, 3]),
                                array("I", map(len, again)), b"".join(again)))
             pub.publish(b"\x00\x01\x00\x00" + bytes(20))
             assert spin_until(ex, lambda: rec.refused_batches == 1, 10.0)
             spin_for(ex, 0.2)
             assert rec.counts[T.JOINT_STATES] == 6 and rec.lost_entries == 5
+            # the node restarted (a new tap: a new stream from entry 0): every entry is written
+            tap2 = RecordTap(pub, "/test_batcher", period=1.0, now=lambda: next(clock))
+            assert tap2.stream != tap.stream
+            js2 = tap2.wrap(js_pub)
+            for k in range(2):
+                js2.publish(serialize_message(T.joint_states(k * 250_000, [10 + k, 0, 0, 0, 0], 0.0, 0.0)))
+            tap2.flush()
+            assert spin_until(ex, lambda: rec.counts[T.JOINT_STATES] == 8, 10.0)
+            assert rec.lost_entries == 5
         finally:
             counts = rec.close()
             rec.destroy_node()
             node.destroy_node()
             ex.shutdown()
-    assert counts == {T.JOINT_STATES: 6, T.MOTOR_TORQUE_COMMAND: 0}
+    assert counts == {T.JOINT_STATES: 8, T.MOTOR_TORQUE_COMMAND: 0}
     with BagReader(out) as r:
         got = [(t, m.velocity[0]) for _, t, m in r.messages(topics=[T.JOINT_STATES])]
-        assert got == [(k * 250_000, float(k)) for k in range(6)]
+        assert sorted(got) == sorted([(k * 250_000, float(k)) for k in range(6)] + [(0, 10.0), (250_000, 11.0)])
         assert r.topics[T.JOINT_STATES].qos[0]["depth"] == T.SAMPLE_DEPTH   # the publisher's, from the graph

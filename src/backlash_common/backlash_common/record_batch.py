@@ -42,7 +42,8 @@ def _string(buf: bytearray, s: bytes) -> None:
     buf += b"\x00"
 
 
-def encode(stamp_ns: int, source: str, first: int, topics, topic: bytes, publish_time, size, data: bytes) -> bytes:
+def encode(stamp_ns: int, source: str, stream: int, first: int, topics, topic: bytes, publish_time, size,
+           data: bytes) -> bytes:
     """CDR (little-endian) of a RecordBatch; ``topic``: the entries' topic indices (bytes),
     ``publish_time``: array('q'), ``size``: array('I'), ``data``: the messages end to end."""
     buf = bytearray(_LE)
@@ -50,6 +51,7 @@ def encode(stamp_ns: int, source: str, first: int, topics, topic: bytes, publish
     _string(buf, b"")
     _string(buf, source.encode())
     _pad(buf, 8)
+    buf += _U64.pack(stream)
     buf += _U64.pack(first)
     _pad(buf, 4)
     buf += _U32.pack(len(topics))
@@ -68,7 +70,7 @@ def encode(stamp_ns: int, source: str, first: int, topics, topic: bytes, publish
 class Batch:
     """A decoded RecordBatch: ``entries()`` yields (topic name, publish time, message bytes)."""
 
-    __slots__ = ("stamp", "source", "first", "topics", "topic", "publish_time", "size", "data")
+    __slots__ = ("stamp", "source", "stream", "first", "topics", "topic", "publish_time", "size", "data")
 
     def __len__(self) -> int:
         return len(self.topic)
@@ -112,8 +114,8 @@ def decode(raw: bytes, what: str = "record_batch") -> Batch:
         string()                              # frame_id
         b.source = string()
         s += -(s - 4) % 8
-        b.first = _U64.unpack_from(mv, s)[0]
-        s += 8
+        b.stream, b.first = struct.unpack_from("<QQ", mv, s)
+        s += 16
         n_topics = count()
         if n_topics > MAX_TOPICS or n_topics * 5 > len(mv):
             raise T.MessageError(f"{what}: {n_topics} topics in {len(mv)} bytes")
@@ -159,6 +161,7 @@ class RecordTap:
         self.topics = []
         self.batches = 0                # batches published
         self.entries = 0                # entries published (the next batch's ``first``)
+        self.stream = now()             # this tap's stream (a new tap, a new stream at entry 0)
         #: True: the wrapped publishers record only, nothing goes out on DDS (a plant catching up
         #: publishes only its newest sample, the bag still gets every one)
         self.muted = False
@@ -215,8 +218,8 @@ class RecordTap:
             tp.refresh()
         if not n:
             return False
-        raw = encode(self._clock(), self.source, self.entries, self.topics, bytes(self._topic), self._time,
-                     self._size, b"".join(self._data))
+        raw = encode(self._clock(), self.source, self.stream, self.entries, self.topics, bytes(self._topic),
+                     self._time, self._size, b"".join(self._data))
         self._reset()
         self.publisher.publish(raw)
         self.batches += 1

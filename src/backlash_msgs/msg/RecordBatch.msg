@@ -10,7 +10,9 @@
 std_msgs/Header header
 
 string source              # the publishing node's fully qualified name
-uint64 first               # index of entry 0 in the source's stream of entries: a gap is a lost batch
+uint64 stream              # one stream of entries of the source (its start, wall-clock ns): a node
+                           # restarted or configured again starts a new stream at entry 0
+uint64 first               # index of entry 0 in the stream: a gap is a lost batch
 string[] topics            # resolved names of the topics of the entries
 uint8[] topic              # per entry: its index in topics
 int64[] publish_time       # per entry: wall-clock time of its publication [ns since the epoch]

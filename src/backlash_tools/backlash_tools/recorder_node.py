@@ -37,8 +37,9 @@ stored per topic are the publishers' (read from the graph at the first message).
 Batches. With ``from_batches:=true`` the recorder has no reader on the per-sample topics: plant and
 controller hand it what they published there in backlash_msgs/RecordBatch messages at a low rate
 (backlash_common.record_batch), and it writes every entry as the message it is, on its own topic,
-with its log time as above and the node's publication time. A gap in a node's entries (a lost
-batch) is counted (``lost_entries``) and said once. The bag is the one the direct readers would
+with its log time as above and the node's publication time. A gap in a node's stream of entries
+(a lost batch) is counted (``lost_entries``) and said; a batch delivered again adds nothing; a
+node restarted (or configured again) starts a new stream. The bag is the one the direct readers would
 have written; on a small machine they cost the real-time loop more than it can spare.
 
 Subscriptions are raw (serialized): messages are written as received, never deserialized. The node
@@ -150,7 +151,7 @@ class RecorderNode(Node):
         self.lost_entries = 0           # entries of a source's stream that never came (a lost batch)
         self.skipped_entries = 0        # entries of topics this recorder does not record
         self.refused_batches = 0        # record_batch messages that do not decode
-        self._next_entry: Dict[str, int] = {}
+        self._next_entry: Dict[tuple, int] = {}     # (source, stream) -> its next entry
         self._batch_sub = None
         self._stamp_offsets: Dict[str, Optional[int]] = {}
         if self.batched:
@@ -220,14 +221,19 @@ class RecorderNode(Node):
             self.refused_batches += 1
             self.get_logger().error(f"record_batch: refused: {exc}")
             return
-        expected = self._next_entry.get(batch.source, 0)
+        key = (batch.source, batch.stream)
+        expected = self._next_entry.get(key)
+        if expected is None:            # a node's first batch, or a restarted node's
+            expected = 0
+            if any(src == batch.source for src, _ in self._next_entry):
+                self.get_logger().info(f"record_batch: {batch.source} started a new stream of entries")
         seen = 0                        # entries of this batch already written (delivered again)
         if batch.first > expected:
             self.lost_entries += batch.first - expected
             self.get_logger().error(f"record_batch: {batch.source}: entries {expected} to {batch.first - 1} lost")
         elif batch.first < expected:
             seen = min(expected - batch.first, len(batch))
-        self._next_entry[batch.source] = max(expected, batch.first + len(batch))
+        self._next_entry[key] = max(expected, batch.first + len(batch))
         use_stamp = self._use_stamp
         unpack = struct.unpack_from
         offsets = self._stamp_offsets
