@@ -25,13 +25,13 @@ import json
 import os
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="bench-roslog-"))
+from scratch import ros_log_dir, scratch  # noqa: E402
+ros_log_dir()
 
 import yaml  # noqa: E402
 
@@ -132,7 +132,7 @@ def main(argv=None) -> int:
     ap.add_argument("--controllers", default="pi,mpc")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    tmp = Path(tempfile.mkdtemp(prefix="bench-lockstep-"))
+    tmp = Path(scratch("bench-lockstep-"))
     path = scenario_file(a.steps, tmp)
     setups = [("one-process", "one"), ("processes", "proc"), ("processes, receive waitset", "exe"),
               ("processes, pinned CPUs", "pin"), ("processes + recorder", "rec"),

@@ -25,14 +25,14 @@ import os
 import statistics
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="bench-roslog-"))
+from scratch import ros_log_dir, scratch  # noqa: E402
+ros_log_dir()
 
 import numpy as np  # noqa: E402
 
@@ -144,7 +144,7 @@ def build_cost(R, fifo: int = 0) -> dict:
     for label, solver, mode in (("daqp_thread", "daqp", "thread"), ("daqp_retuner", "daqp", "retuner"),
                                 ("explicit_thread", "explicit", "thread"),
                                 ("explicit_retuner", "explicit", "retuner")):
-        cache = tempfile.mkdtemp(prefix="bench-retune-regions-")    # no cache: regions computed afresh
+        cache = scratch("bench-retune-regions-")    # no cache: regions computed afresh
         mpc = SwitchedMPC("paper-tuned", cache_dir=cache)
         n_new[0] += 1                                               # a configuration never seen
         cfg = with_overrides(load_config("paper-tuned"), {"backlash": {"N": n_new[0]}})
@@ -207,7 +207,7 @@ def wall_runs(repeat: int, every: float, seconds: float) -> list:
     from backlash_common.scenario import load_scenario
     from backlash_tools.deadlines import summary
     from backlash_tools.launch import run
-    tmp = Path(tempfile.mkdtemp(prefix="bench-retune-"))
+    tmp = Path(scratch("bench-retune-"))
     sc_path = tmp / "wall.yaml"
     sc_path.write_text(yaml.safe_dump({"name": "retune_wall", "duration": seconds, "initial": {"type": "rest"},
                                        "reference": [{"t": 0.0, "value": 50.0},

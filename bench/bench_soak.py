@@ -34,7 +34,8 @@ from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="bench-roslog-"))
+from scratch import ros_log_dir  # noqa: E402
+ros_log_dir()
 
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402

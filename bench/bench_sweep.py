@@ -15,9 +15,10 @@ import argparse
 import os
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
+
+from scratch import scratch
 
 for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
@@ -68,7 +69,7 @@ def main(argv=None) -> int:
     print(f"# sweep throughput: {p.n_runs} runs of {args.duration:g} s (MPC {args.solver} + PI, random plant), "
           f"{w} workers, {args.repeat} turns; {platform.machine()}, Python {platform.python_version()}, "
           f"load average {os.getloadavg()[0]:.2f} at the start", flush=True)
-    tmp = Path(tempfile.mkdtemp(prefix="bench-sweep-"))
+    tmp = Path(scratch("bench-sweep-"))
     pool_name = f"local pool, {w} workers" if w > 1 else "in process again (--workers 1 uses no pool)"
     engines = [("one process", p1, dict(workers=1), 1), (pool_name, p, dict(workers=w), w),
                (f"Dask LocalCluster, {w} workers", p, dict(workers=w, dask="local"), w)]

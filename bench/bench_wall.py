@@ -45,13 +45,13 @@ import os
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="bench-roslog-"))
+from scratch import ros_log_dir, scratch  # noqa: E402
+ros_log_dir()
 
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
@@ -215,7 +215,7 @@ def main(argv=None) -> int:
     ap.add_argument("--wait-max", type=float, default=600.0)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    tmp = Path(tempfile.mkdtemp(prefix="bench-wall-"))
+    tmp = Path(scratch("bench-wall-"))
     paper = REPO / "scenarios" / "paper_fig3.yaml"
     rows = []
     for name in a.runs.split(","):
