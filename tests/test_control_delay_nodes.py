@@ -142,7 +142,7 @@ def test_a_plant_catching_up_publishes_the_newest_sample_and_records_every_one()
         f = FakeClockPlant(h, control_delay=1, steps=40, x0=[0.0] * 5, catchup_publish=4, record_batch=10.0)
         p = f.node
         on_dds, batches = [], []
-        p.pub_js._pub = SimpleNamespace(_enabled=True, publish=on_dds.append, get_subscription_count=lambda: 1)
+        p.pub_js._pub = SimpleNamespace(is_activated=True, publish=on_dds.append, get_subscription_count=lambda: 1)
         p.tap.publisher = SimpleNamespace(publish=batches.append)
         f.command(0, 1.0)
         f.tick(20.0)                           # 19 periods late: samples 1 to 20 stepped

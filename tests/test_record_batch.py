@@ -126,12 +126,12 @@ def test_the_tap_sends_a_batch_once_its_oldest_entry_is_a_period_old_and_mirrors
 
 def test_an_inactive_lifecycle_publisher_records_nothing():
     class _Lifecycle(_Pub):
-        _enabled = False
+        is_activated = False
     out = _Pub("/record_batch")
     tap = RB.RecordTap(out, "/mpc", period=1.0)
     cmd = tap.wrap(_Lifecycle("/motor_torque_command"))
     cmd.publish(b"x")
     assert tap.pending() == 0 and cmd.publisher.sent == []
-    cmd.publisher._enabled = True
+    cmd.publisher.is_activated = True
     cmd.publish(b"y")
     assert tap.pending() == 1 and cmd.publisher.sent == [b"y"]

@@ -152,7 +152,8 @@ class RecordTap:
 
     ``publisher``: a publisher of backlash_msgs/RecordBatch (the node's, lifecycle or not);
     ``source``: the node's fully qualified name; ``period``: [s] age of the oldest entry that
-    sends the batch; ``clock``: ns of the stamp (the node clock); ``now``: ns of wall time."""
+    sends the batch; ``now``: ns of wall time (entries' publication times, the stream id);
+    ``clock``: ns of the batch's stamp (default ``now``)."""
 
     def __init__(self, publisher, source: str, period: float, clock=None, now=time.time_ns):
         self.publisher = publisher
@@ -240,7 +241,7 @@ class TappedPublisher:
         self._pub = publisher
         self._tap = tap
         self._i = i
-        self._lifecycle = hasattr(publisher, "_enabled")
+        self._lifecycle = hasattr(publisher, "is_activated")
         self._live = True               # until the first batch: readers are still joining
 
     def refresh(self) -> None:
@@ -251,7 +252,7 @@ class TappedPublisher:
 
     def publish(self, data) -> None:
         pub = self._pub
-        if self._lifecycle and not pub._enabled:
+        if self._lifecycle and not pub.is_activated:
             return
         if not isinstance(data, (bytes, bytearray)):
             from rclpy.serialization import serialize_message

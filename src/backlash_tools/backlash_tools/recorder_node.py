@@ -94,6 +94,15 @@ PARAMS = (
 )
 
 
+def stamp_log_time(data: bytes, offset) -> int:
+    """The stamp (ns) at byte ``offset`` of serialized ``data`` (``stamp_offset`` of its type; None:
+    the type has none), or -1."""
+    if offset is None or len(data) < 12:
+        return -1
+    sec, nsec = struct.unpack_from("<iI" if data[1] else ">iI", data, offset)
+    return sec * 1_000_000_000 + nsec
+
+
 def default_output() -> str:
     return datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
 
@@ -181,7 +190,6 @@ class RecorderNode(Node):
 
     def _callback(self, topic: str, offset: Optional[int]):
         write = self.writer.write
-        unpack = struct.unpack_from
         counts = self.counts
         registered = self._registered
         now_wall = time.time_ns
@@ -191,10 +199,7 @@ class RecorderNode(Node):
         def on_message(data: bytes) -> None:
             if self.error is not None:
                 return
-            log_time = -1
-            if use_stamp and len(data) >= 12:
-                sec, nsec = unpack("<iI" if data[1] else ">iI", data, offset)
-                log_time = sec * 1_000_000_000 + nsec
+            log_time = stamp_log_time(data, offset) if use_stamp else -1
             if log_time < 0:
                 log_time = clock.now().nanoseconds
             try:
@@ -235,7 +240,6 @@ class RecorderNode(Node):
             seen = min(expected - batch.first, len(batch))
         self._next_entry[key] = max(expected, batch.first + len(batch))
         use_stamp = self._use_stamp
-        unpack = struct.unpack_from
         offsets = self._stamp_offsets
         try:
             for i, (topic, t_pub, data) in enumerate(batch.entries()):
@@ -244,13 +248,9 @@ class RecorderNode(Node):
                 if topic not in self.batched:
                     self.skipped_entries += 1
                     continue
-                offset = offsets.get(topic)
-                if offset is None:
-                    offset = offsets[topic] = stamp_offset(self._types[topic])
-                log_time = -1
-                if use_stamp and offset is not None and len(data) >= 12:
-                    sec, nsec = unpack("<iI" if data[1] else ">iI", data, offset)
-                    log_time = sec * 1_000_000_000 + nsec
+                if topic not in offsets:
+                    offsets[topic] = stamp_offset(self._types[topic])
+                log_time = stamp_log_time(data, offsets[topic]) if use_stamp else -1
                 if log_time < 0:
                     log_time = t_pub
                 if topic not in self._registered:
