@@ -135,3 +135,17 @@ def test_an_inactive_lifecycle_publisher_records_nothing():
     cmd.publisher.is_activated = True
     cmd.publish(b"y")
     assert tap.pending() == 1 and cmd.publisher.sent == [b"y"]
+
+
+def test_a_batch_holds_at_most_max_entries():
+    """Whatever the rate, a batch is full at MAX_ENTRIES: batches of one size, so the writer's
+    history of RECORD_BATCH_DEPTH batches stops growing once full."""
+    out = _Pub("/record_batch")
+    tap = RB.RecordTap(out, "/plant", period=10.0, now=iter(range(10 ** 6)).__next__)
+    js = tap.wrap(_Pub("/joint_states"))
+    for k in range(2 * RB.MAX_ENTRIES + 7):
+        js.publish(b"%d" % k)
+    tap.flush()
+    got = [RB.decode(raw) for raw in out.sent]
+    assert [len(b) for b in got] == [RB.MAX_ENTRIES, RB.MAX_ENTRIES, 7]
+    assert [m for b in got for _, _, m in b.entries()] == [b"%d" % k for k in range(2 * RB.MAX_ENTRIES + 7)]

@@ -8,7 +8,8 @@ same bag: every entry is the serialized message the node published, with its top
 publication time.
 
 :class:`RecordTap` collects the entries and publishes a batch once its oldest entry is
-``period`` old (checked at every entry; :meth:`RecordTap.flush` at deactivation and at the end);
+``period`` old or it holds :data:`MAX_ENTRIES` (checked at every entry; :meth:`RecordTap.flush` at
+deactivation and at the end);
 :meth:`RecordTap.wrap` gives a publisher whose ``publish(bytes)`` also adds the entry, and that
 publishes on DDS only while the topic has readers (checked at every batch): a topic that only the
 recorder records costs no middleware publish at all. :func:`encode` / :func:`decode` are the CDR
@@ -26,8 +27,11 @@ _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
 _STAMP = struct.Struct("<iI")
 _LE = b"\x00\x01\x00\x00"
-#: entries (and topics) in one batch at most: topic indices are uint8, and a batch stays small
+#: topics in one batch at most (topic indices are uint8)
 MAX_TOPICS = 255
+#: entries in one batch at most: batches of one size, whatever the rate, so that the writer's
+#: history (topics.RECORD_BATCH_DEPTH batches, 20,000 entries) stops growing once it is full
+MAX_ENTRIES = 100
 
 
 def _pad(buf: bytearray, n: int) -> None:
@@ -190,7 +194,8 @@ class RecordTap:
         return tp
 
     def add(self, i: int, data: bytes) -> None:
-        """Entry ``data`` on topic ``i``, published now; sends the batch once it is ``period`` old."""
+        """Entry ``data`` on topic ``i``, published now; sends the batch once it is ``period`` old or
+        full (:data:`MAX_ENTRIES`)."""
         now = self._now()
         if not self._size:
             self._t0 = now
@@ -198,7 +203,7 @@ class RecordTap:
         self._time.append(now)
         self._size.append(len(data))
         self._data.append(data)
-        if now - self._t0 >= self.period_ns:
+        if now - self._t0 >= self.period_ns or len(self._data) >= MAX_ENTRIES:
             self.flush()
 
     def poll(self) -> bool:

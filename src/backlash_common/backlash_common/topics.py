@@ -216,8 +216,9 @@ EVENT_KIND_NAMES = {v: k for k, v in EVENT_KINDS.items()}
 SAMPLE_DEPTH = 20000
 #: keep-last depth of /profile_horizon (only the latest matters)
 HORIZON_DEPTH = 10
-#: keep-last depth of record_batch (transient-local: a recorder that matches late gets them): 10 s
-#: at the default 50 ms per batch
+#: keep-last depth of record_batch (transient-local: a recorder that matches late gets them): 200
+#: batches of at most record_batch.MAX_ENTRIES (100) messages, 20,000 messages as SAMPLE_DEPTH; 5 s
+#: of a plant's samples at 4 kHz, 10 s at the default 50 ms per batch and a lower rate
 RECORD_BATCH_DEPTH = 200
 
 
