@@ -89,7 +89,7 @@ LOCK_MEMORY = P("lock_memory", True, "wall clock: lock the process's memory in R
 
 RECORD_BATCH = P("record_batch", 0.0, "hand every message the node publishes on the per-sample topics "
                  "(topics.BATCHED) also to the recorder in backlash_msgs/RecordBatch messages on record_batch, "
-                 "one batch once its oldest message is this old (the recorder's from_batches parameter then "
+                 "one batch once its oldest message is this old or it holds record_batch.MAX_ENTRIES messages (the recorder's from_batches parameter then "
                  "takes those topics from there, with no reader of its own on them); a topic with no "
                  "reader is then not published on DDS at all; 0 = off", unit="s", ge=0.0, le=10.0)
 
