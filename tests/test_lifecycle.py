@@ -258,8 +258,11 @@ def test_wall_clock_plant_reactivated_and_controller_deactivated(h):
     counted as missed); a deactivated controller leaves the plant at zero torque once the held
     command is older than command_timeout."""
     timeout = 0.005
+    # catchup_publish 0: every sample is published, also by a tick that comes late on a busy
+    # machine (the default publishes only the newest of those: the stamps below would have gaps)
     plant = h.add(PlantNode(context=h.ctx, parameter_overrides=params(
-        autostart=False, clock="wall", wait_for_subscribers=1, control_delay=1, command_timeout=timeout)))
+        autostart=False, clock="wall", wait_for_subscribers=1, control_delay=1, command_timeout=timeout,
+        catchup_publish=0)))
     pi = _standalone_pi(h, clock="wall", control_delay=1)
     cli, got = _client(h)
     for n in (pi, plant):
