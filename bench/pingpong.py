@@ -54,7 +54,7 @@ def main(argv=None) -> int:
         if a.role == "pong":
             pub.publish(tmpl.pack(s, 1.0))
             state["k"] += 1
-            if state["k"] >= a.steps + 1:
+            if s >= a.steps * pns:       # the last sample (resends of sample 0 are answered too)
                 state["done"] = True
             return
         if s != state["k"] * pns:
