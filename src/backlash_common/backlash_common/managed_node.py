@@ -222,9 +222,7 @@ class ManagedNode(LifecycleNode):
         for e in entities:
             if e is None:
                 continue
-            if isinstance(e, TappedPublisher):
-                e = e.publisher
-            elif isinstance(e, RecordTap):
+            if isinstance(e, (TappedPublisher, RecordTap)):
                 e = e.publisher
             try:
                 if isinstance(e, LifecyclePublisher):

@@ -53,8 +53,15 @@ NODE_MODULES = {"plant": "backlash_plant.plant_node", "profile": "backlash_tools
 START_DELAY = 0.25        # s the plant waits after its subscribers are matched
 GRACE = 0.5               # s between the plant's last sample and stopping the recorder
 #: s: plant and controller hand the per-sample topics to the recorder in batches this old at most
-#: (node parameter record_batch): 20 batches a second per node instead of 4000 messages per topic
+#: (node parameter record_batch): 20-40 batches a second per node instead of 4000 messages per topic
 RECORD_BATCH = 0.05
+
+
+def recording(record: bool, record_batch: bool) -> tuple:
+    """(batches, direct readers): whether the recorder takes the per-sample topics from the
+    nodes' batches, and how many readers of its own it has on each (0 or 1)."""
+    batch = bool(record and record_batch)
+    return batch, 0 if batch or not record else 1
 LOOP_NICE = 5             # niceness of plant, controller and profile on the sim clock (recorder: 0)
 #: subscriptions a node has on each profile input (input_subscription.InputSubscription: latched + volatile)
 INPUT_SUBS = 2
@@ -131,9 +138,7 @@ def plan(scenario_path: str, controller: str, out, *, clock: str = "sim", delay:
     publish_clock = ns == "/"
     sim = clock == "sim"
     rt = (lambda role: realtime_params(role, cpus)) if (realtime and not sim) else (lambda role: {})
-    rec = 1 if record else 0
-    batch = bool(record and record_batch)
-    direct = 0 if batch else rec         # the recorder is a reader of the per-sample topics
+    batch, direct = recording(record, record_batch)
     # sim clock: the loop runs below the recorder's priority, so that on a busy machine the
     # scheduler slows the lockstep loop rather than starving the recorder (whose reader
     # histories would overflow: lost samples); wall clock: real time, everyone equal
@@ -266,7 +271,7 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
     orch = Orchestra(env, log_dir)
     graph = None
     facts = {"clock": clock, "controller": controller, "domain_id": domain_id, "namespace": ns,
-             "log_dir": str(log_dir), "control_delay": delay, "record_batch": bool(record and record_batch)}
+             "log_dir": str(log_dir), "control_delay": delay, "record_batch": recording(record, record_batch)[0]}
     from backlash_common.stats import StealMeter
     steal = StealMeter()
     ok = False
@@ -282,7 +287,6 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
                                          record=record, config=config, solver=solver, realtime=realtime,
                                          node_params=extra, record_batch=record_batch)}
         sim = clock == "sim"
-        rec = 1 if record else 0
 
         def start(role):
             p = nodes[role]
@@ -323,8 +327,7 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
         if not graph.transition({"controller": managed["controller"]}, "activate", orch, deadline)["controller"]:
             raise RunError(f"{controller} did not activate:\n{ctrl_child.tail()}")
         n_ref, n_tl, n_h = reader_counts(record)
-        batch = bool(record and record_batch)
-        direct = 0 if batch else rec
+        batch, direct = recording(record, record_batch)
         rec_topics = (N.GEAR_STATE, N.CONTROLLER_STATE, N.GEAR_EVENTS) if direct else ()
         if direct and not scenario.sensors.ideal:   # the truth and the estimate are recorded from their first sample
             rec_topics += (N.GROUND_TRUTH_JOINT_STATES, N.ESTIMATED_JOINT_STATES)
@@ -338,7 +341,7 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
                           and graph.subscribers(N.SPEED_REFERENCE) >= n_ref
                           and graph.subscribers(N.LOAD_TORQUE) >= n_tl
                           and graph.subscribers(N.PROFILE_HORIZON) >= n_h
-                          and all(graph.subscribers(t) >= rec for t in rec_topics)),
+                          and all(graph.subscribers(t) >= direct for t in rec_topics)),
                  "the recorder, controller and plant nodes", orch, deadline)
         # the profile, then the plant: every node is active before the plant's first sample
         for r in ("profile", "plant"):
