@@ -655,3 +655,27 @@ def write_odd_bag(path: Path, n: int = 900, **kw):
         for topic, log, data in msgs:
             w.write(topic, data, log)
     return msgs
+
+
+def popen_run(args, marker):
+    """``backlash run ARGS`` as a child in its own session (marked: ``stack_processes(marker)``
+    finds its nodes), stdout and stderr piped."""
+    import subprocess
+    import sys
+    return subprocess.Popen([sys.executable, "-m", "backlash_tools.cli", "run"] + list(args), env=marked_env(marker),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+
+
+def reap(p, timeout=60):
+    """(exit status, stdout, stderr) of a :func:`popen_run` child; its session is killed and the
+    test fails if it has not ended within ``timeout`` s."""
+    import os
+    import signal
+    import subprocess
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        out, err = p.communicate()
+        raise AssertionError("backlash run did not end: " + err.decode()[-3000:])
+    return p.returncode, out.decode(), err.decode()

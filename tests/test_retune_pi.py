@@ -109,12 +109,18 @@ def _run(d, ks, ref_ctrl, out):
         out.append((u, ref_ctrl.update(k * TAU, TAU, SPEEDS[k], SPEEDS[k], 0.0, W_REF, 0.0)))
 
 
+def _driven_pi(h):
+    """A PI node in ``h`` and a Drive feeding it, the speed reference received."""
+    node = h.add(PINode(context=h.ctx))
+    d = Drive(h)
+    d.ref.publish(T.speed_reference(0, W_REF))
+    assert h.spin_until(lambda: node.ref.count == 1, 5)
+    return node, d
+
+
 def test_gains_set_in_one_request_apply_together_at_the_next_sample():
     with Harness() as h:
-        node = h.add(PINode(context=h.ctx))
-        d = Drive(h)
-        d.ref.publish(T.speed_reference(0, W_REF))
-        assert h.spin_until(lambda: node.ref.count == 1, 5)
+        node, d = _driven_pi(h)
         ref = PIController()
         got = []
         _run(d, range(4), ref, got)
@@ -136,10 +142,7 @@ def test_gains_set_in_one_request_apply_together_at_the_next_sample():
 
 def test_refused_values_change_nothing_and_say_why():
     with Harness() as h:
-        node = h.add(PINode(context=h.ctx))
-        d = Drive(h)
-        d.ref.publish(T.speed_reference(0, W_REF))
-        assert h.spin_until(lambda: node.ref.count == 1, 5)
+        node, d = _driven_pi(h)
         ref = PIController()
         got = []
         _run(d, range(3), ref, got)

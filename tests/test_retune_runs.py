@@ -5,8 +5,6 @@ it applied to (found in the bag's /diagnostics: ``retuned_at``); a refused value
 (the bag equals the unchanged offline run); on the wall clock the gains apply midway."""
 import json
 import os
-import subprocess
-import sys
 import time
 from functools import partial
 
@@ -19,7 +17,8 @@ from backlash_common.pi_params import PIParams
 from backlash_common.scenario import load_scenario
 from backlash_tools.sim import make_controller, simulate
 
-from support import assert_bag_equals_sim, marked_env, ros_context, events_executor, stack_processes, write_scenario
+from support import assert_bag_equals_sim, events_executor, popen_run, reap, ros_context, stack_processes, \
+    write_scenario
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -46,21 +45,6 @@ class Scheduled:
         if round(time / period) == self.k:
             self.change(self.ctrl)
         return self.ctrl.update(time, period, *x)
-
-
-def _start(args, marker):
-    return subprocess.Popen([sys.executable, "-m", "backlash_tools.cli", "run"] + args, env=marked_env(marker),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
-
-
-def _finish(p, timeout=240):
-    try:
-        out, err = p.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(p.pid, 9)
-        out, err = p.communicate()
-        raise AssertionError("backlash run overran: " + err.decode()[-3000:])
-    return p.returncode, out.decode(), err.decode()
 
 
 def _retune_midway(start, node, params, after_commands, atomically=False, timeout=120):
@@ -139,10 +123,10 @@ def long_scenario(tmp_path):
 def test_pi_retune_in_a_sim_run_equals_the_offline_run(long_scenario, tmp_path):
     out = tmp_path / "bag"
     marker = f"retune-pi-{os.getpid()}-{time.monotonic_ns()}"
-    start = partial(_start, [str(long_scenario), "--controller", "pi", "--out", str(out), "--json"], marker)
+    start = partial(popen_run, [str(long_scenario), "--controller", "pi", "--out", str(out), "--json"], marker)
     p, res = _retune_midway(start, "/pi", {"p": 4.0, "i": 40.0, "u_clamp_max": 8.0}, after_commands=300)
     assert all(r.successful for r in res), [r.reason for r in res]
-    rc, stdout, err = _finish(p)
+    rc, stdout, err = reap(p, timeout=240)
     assert rc == 0, err[-3000:]
     sc = load_scenario(long_scenario)
     k, diag = _applied_sample(out, "pi", sc.period_ns)
@@ -159,10 +143,10 @@ def test_refused_retune_leaves_the_sim_run_unchanged(long_scenario, tmp_path):
     out = tmp_path / "bag"
     marker = f"retune-refused-{os.getpid()}-{time.monotonic_ns()}"
     logs = tmp_path / "logs"
-    start = partial(_start, [str(long_scenario), "--controller", "pi", "--out", str(out), "--json", "--logs", str(logs)], marker)
+    start = partial(popen_run, [str(long_scenario), "--controller", "pi", "--out", str(out), "--json", "--logs", str(logs)], marker)
     p, res = _retune_midway(start, "/pi", {"p": 4.0, "u_clamp_min": 50.0}, after_commands=300, atomically=True)
     assert not res[0].successful and "u_clamp_min" in res[0].reason, res[0].reason
-    rc, stdout, err = _finish(p)
+    rc, stdout, err = reap(p, timeout=240)
     assert rc == 0, err[-3000:]
     text = "\n".join(f.read_text(errors="replace") for f in logs.rglob("*") if f.is_file())
     assert res[0].reason in text                                # and said so in the node's log
@@ -174,11 +158,11 @@ def test_refused_retune_leaves_the_sim_run_unchanged(long_scenario, tmp_path):
 def test_mpc_redesign_in_a_sim_run_equals_the_offline_run(long_scenario, tmp_path):
     out = tmp_path / "bag"
     marker = f"retune-mpc-{os.getpid()}-{time.monotonic_ns()}"
-    start = partial(_start, [str(long_scenario), "--controller", "mpc", "--out", str(out), "--json"], marker)
+    start = partial(popen_run, [str(long_scenario), "--controller", "mpc", "--out", str(out), "--json"], marker)
     change = {"config": "tuned-hysteresis", "config_overrides": "{contact: {R: 4.0}, backlash: {N: 10}}"}
     p, res = _retune_midway(start, "/mpc", change, after_commands=300)
     assert all(r.successful for r in res), [r.reason for r in res]
-    rc, stdout, err = _finish(p)
+    rc, stdout, err = reap(p, timeout=240)
     assert rc == 0, err[-3000:]
     sc = load_scenario(long_scenario)
     k, _ = _applied_sample(out, "mpc", sc.period_ns)
@@ -199,11 +183,11 @@ def test_pi_retune_during_a_wall_run(tmp_path):
     path = write_scenario(tmp_path / "wall.yaml", duration=4.0)
     logs = tmp_path / "logs"
     marker = f"retune-wall-{os.getpid()}-{time.monotonic_ns()}"
-    start = partial(_start, [str(path), "--controller", "pi", "--clock", "wall", "--no-realtime", "--no-record", "--out",
+    start = partial(popen_run, [str(path), "--controller", "pi", "--clock", "wall", "--no-realtime", "--no-record", "--out",
                 str(tmp_path / "bag"), "--json", "--logs", str(logs)], marker)
     p, res = _retune_midway(start, "/pi", {"p": 3.0, "antiwindup_strategy": "back_calculation"}, after_commands=400)
     assert all(r.successful for r in res), [r.reason for r in res]
-    rc, stdout, err = _finish(p)
+    rc, stdout, err = reap(p, timeout=240)
     assert rc == 0, err[-3000:]
     c = json.loads(stdout)["stats"]["pi"]
     assert c["retunes"] == 1 and c["retunes_refused"] == 0 and c["retune_failures"] == 0, c

@@ -5,8 +5,6 @@ import json
 import math
 import os
 import signal
-import subprocess
-import sys
 import time
 
 import pytest
@@ -16,7 +14,7 @@ from backlash_tools.recording import read_trace
 from backlash_common.scenario import load_scenario
 from backlash_tools.sim import simulate
 
-from support import (assert_bag_equals_sim, marked_env, read_bag, run_cli,  # noqa: F401 (re-exported)
+from support import (assert_bag_equals_sim, marked_env, popen_run, read_bag, reap, run_cli,  # noqa: F401 (re-exported)
                            stack_processes, write_scenario)
 
 pytestmark = pytest.mark.ros
@@ -92,21 +90,6 @@ def _wait_for(pred, timeout):
     return False
 
 
-def _popen_run(args, marker):
-    return subprocess.Popen([sys.executable, "-m", "backlash_tools.cli", "run"] + args, env=marked_env(marker),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
-
-
-def _reap(p, timeout=60):
-    try:
-        out, err = p.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(p.pid, signal.SIGKILL)
-        out, err = p.communicate()
-        raise AssertionError("backlash run did not end: " + err.decode()[-2000:])
-    return p.returncode, out.decode(), err.decode()
-
-
 def _plant_running(marker):
     return any("plant_node" in cmd for _, cmd in stack_processes(marker))
 
@@ -114,7 +97,7 @@ def _plant_running(marker):
 def test_sigint_midway_leaves_no_node(tmp_path):
     marker = f"sigint-{os.getpid()}-{time.monotonic_ns()}"
     out = tmp_path / "bag"
-    p = _popen_run(["paper_fig3", "--controller", "mpc", "--out", str(out)], marker)
+    p = popen_run(["paper_fig3", "--controller", "mpc", "--out", str(out)], marker)
     try:
         assert _wait_for(lambda: _plant_running(marker), 90), "the plant never started"
         # the recorder process starts first but may still be importing on a loaded machine:
@@ -123,7 +106,7 @@ def test_sigint_midway_leaves_no_node(tmp_path):
         time.sleep(1.0)                     # midway: nodes up, the plant stepping or about to
         assert p.poll() is None, "the run ended before the signal"
         os.kill(p.pid, signal.SIGINT)
-        rc, _out, err = _reap(p, 60)
+        rc, _out, err = reap(p, 60)
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
@@ -137,11 +120,11 @@ def test_sigint_midway_leaves_no_node(tmp_path):
 
 def test_sigterm_midway_leaves_no_node(tmp_path):
     marker = f"sigterm-{os.getpid()}-{time.monotonic_ns()}"
-    p = _popen_run(["paper_fig3", "--controller", "pi", "--out", str(tmp_path / "bag")], marker)
+    p = popen_run(["paper_fig3", "--controller", "pi", "--out", str(tmp_path / "bag")], marker)
     try:
         assert _wait_for(lambda: len(stack_processes(marker)) >= 3, 90)
         os.kill(p.pid, signal.SIGTERM)
-        rc, _out, err = _reap(p, 60)
+        rc, _out, err = reap(p, 60)
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
@@ -152,13 +135,13 @@ def test_sigterm_midway_leaves_no_node(tmp_path):
 
 def test_crashed_child_ends_the_run_cleanly(tmp_path):
     marker = f"crash-{os.getpid()}-{time.monotonic_ns()}"
-    p = _popen_run(["paper_fig3", "--controller", "mpc", "--out", str(tmp_path / "bag")], marker)
+    p = popen_run(["paper_fig3", "--controller", "mpc", "--out", str(tmp_path / "bag")], marker)
     try:
         assert _wait_for(lambda: any("mpc_node" in c for _, c in stack_processes(marker)), 90)
         (pid,) = [pid for pid, c in stack_processes(marker) if "mpc_node" in c]
         time.sleep(0.5)
         os.kill(pid, signal.SIGKILL)
-        rc, _out, err = _reap(p, 60)
+        rc, _out, err = reap(p, 60)
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
@@ -171,7 +154,7 @@ def test_crashed_child_ends_the_run_cleanly(tmp_path):
 def test_killed_orchestrator_leaves_no_node(tmp_path):
     """Even a SIGKILL of `backlash run` itself: the nodes get SIGTERM (PR_SET_PDEATHSIG)."""
     marker = f"kill9-{os.getpid()}-{time.monotonic_ns()}"
-    p = _popen_run(["paper_fig3", "--controller", "pi", "--out", str(tmp_path / "bag")], marker)
+    p = popen_run(["paper_fig3", "--controller", "pi", "--out", str(tmp_path / "bag")], marker)
     try:
         assert _wait_for(lambda: len(stack_processes(marker)) >= 3, 90)
         os.kill(p.pid, signal.SIGKILL)
@@ -188,9 +171,9 @@ def test_killed_orchestrator_leaves_no_node(tmp_path):
 
 def test_timeout_bounds_the_run(tmp_path):
     marker = f"timeout-{os.getpid()}-{time.monotonic_ns()}"
-    p = _popen_run(["paper_fig3", "--controller", "mpc", "--out", str(tmp_path / "bag"), "--timeout", "1.5"], marker)
+    p = popen_run(["paper_fig3", "--controller", "mpc", "--out", str(tmp_path / "bag"), "--timeout", "1.5"], marker)
     t0 = time.monotonic()
-    rc, _out, err = _reap(p, 90)
+    rc, _out, err = reap(p, 90)
     assert rc == 1 and "timed out" in err, err[-2000:]
     assert time.monotonic() - t0 < 40
     assert _wait_for(lambda: not stack_processes(marker), 10), stack_processes(marker)
