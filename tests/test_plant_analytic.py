@@ -356,3 +356,63 @@ def test_leaving_a_flank_and_coming_back_within_microseconds():
     assert [(e.kind, e.flank) for e in plant.events] == [("impact", 1)]
     assert abs(plant.events[0].time - t_imp) < 1e-12
     assert plant.mode == "positive_contact"
+
+
+# -------------------------------------------------- off-grid evaluation (Taylor)
+def _expm_long(M, t):
+    """exp(M t) in long double: balanced, scaled below 1e-3, 20 Taylor terms, squared back
+    (an algorithm of its own, 3-4 more digits than scipy's Pade in double)."""
+    from scipy.linalg import matrix_balance
+    Mb, (d, _) = matrix_balance(M, permute=False, separate=True)
+    B = Mb.astype(np.longdouble) * np.longdouble(t)
+    s = 0
+    while np.abs(B).sum(axis=0).max() > 1e-3:
+        B /= 2
+        s += 1
+    E = np.eye(len(M), dtype=np.longdouble)
+    T = np.eye(len(M), dtype=np.longdouble)
+    for k in range(1, 20):
+        T = T @ B / k
+        E = E + T
+    for _ in range(s):
+        E = E @ E
+    d = d.astype(np.longdouble)
+    return (d[:, None] * E) / d[None, :]
+
+
+def test_series_order_grows_with_the_step_and_gives_way_to_expm():
+    orders = {}
+    for dt in (DT, 1e-3, 0.05):
+        plant = BacklashPlant(P)
+        plant.step(0.0, 0.0, dt)
+        orders[dt] = [plant._steps[dt].order[code] for code in (0, 1, -1)]
+    assert all(3 <= a <= b <= 30 for a, b in zip(orders[DT], orders[1e-3])), orders
+    assert orders[0.05] == [None, None, None]
+
+
+@pytest.mark.skipif(np.finfo(np.longdouble).eps > 1e-18, reason="needs an extended long double")
+@pytest.mark.parametrize("dt", [DT, 1e-3])
+def test_off_grid_solution_is_as_exact_as_expm(dt):
+    """The event search's off-grid rows (Taylor about the nearest grid instant) against a
+    long-double reference, per row relative to the terms' magnitude: <= 1e-13 and no
+    larger than scipy expm's own error (to 8 ulp)."""
+    from backlash_plant.plant import _Segment
+    plant = BacklashPlant(P)
+    plant.step(0.0, 0.0, dt)
+    sd = plant._steps[dt]
+    rng = np.random.default_rng(7)
+    for code, md in plant._modes.items():
+        err_seg = err_expm = 0.0
+        for _ in range(40):
+            xi = np.array([rng.normal(0, 50), rng.normal(0, 50), rng.normal(0, 2e-3), rng.normal(0, 3),
+                           rng.uniform(-P.alpha, P.alpha) if code == 0 else code * P.alpha,
+                           rng.uniform(-10, 10), rng.uniform(-10, 10)])
+            seg = _Segment(md, sd, xi)
+            for t in rng.uniform(0.0, dt, 5):
+                R = md.Ev @ expm(md.M * t)
+                scale = np.abs(R) @ np.abs(xi)
+                ref = (md.Ev.astype(np.longdouble) @ _expm_long(md.M, t)) @ xi.astype(np.longdouble)
+                got = np.array(seg.at(float(t), None))
+                err_seg = max(err_seg, float(np.max(np.abs(got - ref) / scale)))
+                err_expm = max(err_expm, float(np.max(np.abs(R @ xi - ref) / scale)))
+        assert err_seg <= 1e-13 and err_seg <= err_expm + 8 * np.finfo(float).eps, (code, err_seg, err_expm)

@@ -20,9 +20,13 @@ give a lower bound of ``g``; if it is positive there is no event in the interval
 (not even a dip between the end points). A step is first checked as a whole
 (one small matrix-vector product and a few scalar operations: the common case);
 only if that fails is it bisected, at precomputed instants of the sample grid
-first and then by ``expm``, until each piece is either clear or holds a crossing
+first and then anywhere, until each piece is either clear or holds a crossing
 that the slope bound proves unique, located by safeguarded Newton on the exact
-solution (|dt| < 1e-15 s). Pieces shorter than 1e-13 s that can neither be
+solution (|dt| < 1e-15 s). Off the grid the solution is ``exp(M t_j) exp(M h) xi``
+with ``t_j`` the nearest of the precomputed instants (``|h| <= dt/32``) and
+``exp(M h) xi`` its Taylor series on the Krylov vectors ``M^k xi`` of the
+segment, truncated where the remainder is below 2**-56 in the balanced 1-norm
+(``expm`` only where that would take more than 30 terms). Pieces shorter than 1e-13 s that can neither be
 cleared nor shown to cross are treated as clear: a dip hidden in them is less
 than ``max|g''| * 1.25e-27 s^2`` deep.
 
@@ -42,7 +46,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
+from scipy.linalg import expm, matrix_balance
 
 from .model import backlash_matrix, contact_matrix, input_matrices
 from backlash_common.plant_params import PlantParams
@@ -58,6 +62,8 @@ _MAX_EVENTS = 64       # per 250 us (scaled with dt); more would be chattering
 _SAFETY = 1.0 + 1e-9   # on the derivative bounds (rounding of the modal coefficients)
 _CACHE_SIZE = 16       # step lengths kept precomputed
 _COND_MAX = 1e6        # above this condition number of the eigenvectors, use the norm bound
+_TAYLOR_TOL = 2.0 ** -56  # truncation of exp(M h) xi, relative in the balanced 1-norm
+_TAYLOR_MAX = 30       # more terms than this: expm instead
 
 
 @dataclass(frozen=True)
@@ -142,6 +148,9 @@ class _Mode:
         self.E0 = np.vstack([Hx, Hd, Hdd])     # [g - h0; g'; g''] at the segment start
         # rows of M that are exactly zero (held inputs; th_b in contact) stay exact in exp(M t)
         self._const_rows = [i for i in range(7) if not np.any(M[i])]
+        # ||D^-1 M D||_1 with D the diagonal (powers of 2) that balances M: the Taylor bound
+        Mb, _ = matrix_balance(M, permute=False, separate=True)
+        self.norm_balanced = float(np.linalg.norm(Mb, 1))
         self._modal_bound(H, M)
 
     def phi(self, t: float) -> np.ndarray:
@@ -151,6 +160,20 @@ class _Mode:
             E[i] = 0.0
             E[i, i] = 1.0
         return E
+
+    def taylor_order(self, h: float) -> int | None:
+        """Terms K of ``sum_k (M h)^k xi / k!`` that give ``exp(M h) xi`` for ``|h| <= h``.
+
+        The remainder is ``<= x^(K+1)/(K+1)! / (1 - x/(K+2)) ||xi||`` in the balanced
+        1-norm, ``x = ||D^-1 M D||_1 h``; K is the least with that below ``_TAYLOR_TOL``.
+        None where it would exceed ``_TAYLOR_MAX`` (expm is cheaper then)."""
+        x = self.norm_balanced * h
+        term = 1.0                               # x^k / k!
+        for k in range(1, _TAYLOR_MAX + 2):
+            term *= x / k
+            if k >= 2 and term / (1.0 - x / (k + 1)) <= _TAYLOR_TOL and x < k + 1:
+                return k - 1
+        return None
 
     def _modal_bound(self, H, M):
         """Rows P and weights so that |g''(t)| <= sum_i w2_i |P_i xi| exp(re_i t), same for g'''."""
@@ -210,6 +233,8 @@ class _StepData:
         self.fast = {}
         self.grid = None
         self.max_events = max(_MAX_EVENTS, int(_MAX_EVENTS * dt / 250e-6))
+        # off the grid: Taylor terms about the nearest grid instant (|h| <= dt / 2**(_LEVELS+1))
+        self.order = {code: md.taylor_order(dt / 2 ** (_LEVELS + 1)) for code, md in modes.items()}
         for code, md in modes.items():
             phi = md.phi(dt)
             growth = np.exp(np.maximum(md.re, 0.0) * dt)
@@ -229,6 +254,18 @@ class _StepData:
             if key not in phis:
                 phis[key] = [md.phi(t) for t in self.ts]
             self.grid[code] = [md.Ev @ P for P in phis[key]]
+        # the Taylor terms off the grid: rows Ev exp(M t_j) M^k, stacked over j and k
+        self.taylor = {}
+        for code, md in self.modes.items():
+            K = self.order[code]
+            if K is None:
+                continue
+            Q = np.empty((n_pts + 1, K + 1) + self.grid[code][0].shape)
+            for j, R in enumerate(self.grid[code]):
+                Q[j, 0] = R
+                for k in range(1, K + 1):
+                    Q[j, k] = Q[j, k - 1] @ md.M
+            self.taylor[code] = Q
 
     def split_index(self, a: float, b: float):
         """Index of the coarsest precomputed instant strictly inside (a, b), or None."""
@@ -476,13 +513,11 @@ class BacklashPlant:
         while True:
             span = dt - t_loc
             md = self._modes[self._mode]
-            if t_loc == 0.0:
-                Pend = sd.grid[self._mode][-1]
-            else:
-                Pend = md.Ev @ md.phi(span)
-            hit = self._search(md, sd, xi, span, Pend)
+            seg = _Segment(md, sd, xi)
+            ve = seg.at(span, len(sd.ts) - 1 if t_loc == 0.0 else None)
+            hit = self._search(seg, span, ve)
             if hit is None:
-                self._z = (Pend[:5] @ xi) if span > 0.0 else xi[:5].copy()
+                self._z = np.array(ve[:5]) if span > 0.0 else xi[:5].copy()
                 tk = self._touch
                 if tk is not None:
                     # still exactly on the boundary (event at the very end of the step)?
@@ -526,15 +561,18 @@ class BacklashPlant:
             self._touch = 0 if flank == POSITIVE else 1
         self._z = xi[:5].copy()
 
-    def _eval(self, md: _Mode, sd: _StepData, xi, t: float, j: int | None):
+    @staticmethod
+    def _eval(seg: _Segment, t: float, j: int | None):
         """(z, g, g') at local time ``t`` on the exact solution (``j``: grid index, if any)."""
-        R = sd.grid[md.code][j] if j is not None else md.Ev @ md.phi(t)
-        v = (R @ xi).tolist()
+        v = seg.at(t, j)
+        md = seg.md
         n = md.n
         return v[:5], [v[5 + k] + md.h0[k] for k in range(n)], v[5 + n:5 + 2 * n]
 
-    def _search(self, md: _Mode, sd: _StepData, xi, span: float, Pend):
-        """(local time, event index, state) of the first event in (0, span], or None."""
+    def _search(self, seg: _Segment, span: float, ve: list):
+        """(local time, event index, state) of the first event in (0, span], or None
+        (``ve``: the rows ``[z; g - h0; g']`` at ``span``)."""
+        md, sd, xi = seg.md, seg.sd, seg.xi
         n = md.n
         v0 = (md.E0 @ xi).tolist()
         ga = [v0[k] + md.h0[k] for k in range(n)]
@@ -551,13 +589,13 @@ class BacklashPlant:
             if ga[k] <= 0.0 and (da[k] < 0.0 or (da[k] == 0.0 and g2[k] < 0.0)):
                 return 0.0, k, np.array(z0)
         amp = md.amplitudes(xi)
-        ve = (Pend @ xi).tolist()
         end = (ve[:5], [ve[5 + k] + md.h0[k] for k in range(n)], ve[5 + n:5 + 2 * n])
-        ctx = (md, sd, xi, amp, g2)
+        ctx = (seg, amp, g2)
         return self._refine(ctx, 0.0, span, (z0, ga, da), end)
 
     def _refine(self, ctx, a, b, va, vb):
-        md, sd, xi, amp, g2 = ctx
+        seg, amp, g2 = ctx
+        md, sd = seg.md, seg.sd
         h = b - a
         M2 = md.bound(amp, md.w2l, a, b)
         M3 = md.bound(amp, md.w3l, a, b) if a == 0.0 else 0.0
@@ -578,7 +616,7 @@ class BacklashPlant:
             # split at the coarsest precomputed instant inside, else at the middle
             jm = sd.split_index(a, b)
             tm = sd.ts[jm] if jm is not None else 0.5 * (a + b)
-            vm = self._eval(md, sd, xi, tm, jm)
+            vm = self._eval(seg, tm, jm)
             hit = self._refine(ctx, a, tm, va, vm)
             if hit is not None:
                 return hit
@@ -602,7 +640,7 @@ class BacklashPlant:
         Hermite interpolant; returns the last evaluated instant once the Newton
         correction there is below 1e-15 s, with the state at that instant.
         """
-        md, sd, xi = ctx[0], ctx[1], ctx[2]
+        seg = ctx[0]
         ga, gb = va[1][k], vb[1][k]
         if ga <= 0.0:
             return a, va[0]
@@ -611,7 +649,7 @@ class BacklashPlant:
         for _ in range(200):
             if not lo < t < hi:
                 t = 0.5 * (lo + hi)
-            z, g, d = self._eval(md, sd, xi, t, None)
+            z, g, d = self._eval(seg, t, None)
             gk, dk = g[k], d[k]
             if gk == 0.0:
                 return t, z
@@ -632,6 +670,43 @@ class BacklashPlant:
                 t_new = 0.5 * (lo + hi)
             t = t_new
         return t, z
+
+
+class _Segment:
+    """The exact solution from ``xi`` in one mode: the rows ``[z; g - h0; g']`` at local times."""
+
+    __slots__ = ("md", "sd", "xi", "_w")
+
+    def __init__(self, md: _Mode, sd: _StepData, xi: np.ndarray):
+        self.md, self.sd, self.xi = md, sd, xi
+        self._w = None
+
+    def at(self, t: float, j: int | None) -> list:
+        """Rows at local time ``t`` (``j``: its index on the grid, if it is a grid instant)."""
+        sd, code = self.sd, self.md.code
+        if j is not None:
+            return (sd.grid[code][j] @ self.xi).tolist()
+        K = sd.order[code]
+        if K is None:
+            return ((self.md.Ev @ self.md.phi(t)) @ self.xi).tolist()
+        n_pts = len(sd.ts) - 1
+        j = min(int(t / sd.dt * n_pts + 0.5), n_pts)         # the nearest grid instant
+        h = t - sd.ts[j]
+        if h == 0.0:
+            return (sd.grid[code][j] @ self.xi).tolist()
+        w = self._w
+        if w is None:
+            w = self._w = [None] * (n_pts + 1)
+        W = w[j]
+        if W is None:
+            # rows k: Ev exp(M t_j) M^k xi, the terms of the series about t_j
+            W = w[j] = sd.taylor[code][j] @ self.xi
+        c = [1.0] * (K + 1)
+        term = 1.0
+        for k in range(1, K + 1):
+            term *= h / k
+            c[k] = term
+        return (np.array(c) @ W).tolist()
 
 
 def _hermite_zero(ga, da, gb, db, a, b):
