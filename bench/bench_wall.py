@@ -113,6 +113,7 @@ def equal_to_sim(bag, scenario, kind: str, delay: int, solver=None) -> int:
 def one_run(path: Path, kind: str, tmp: Path, domain: int, delay=None, realtime=True, node_params=None,
             recorder_priority=0, record_batch=True) -> dict:
     from backlash_common.scenario import load_scenario
+    from backlash_common.validation import ConfigError
     from backlash_tools.deadlines import summary
     from backlash_tools.launch import run
     from backlash_tools.metrics import compute_metrics
@@ -123,14 +124,23 @@ def one_run(path: Path, kind: str, tmp: Path, domain: int, delay=None, realtime=
     facts = run(sc, kind, out, domain_id=domain, clock="wall", control_delay=delay, realtime=realtime,
                 node_params=node_params, recorder_priority=recorder_priority, record_batch=record_batch)
     plant, ctrl = facts["stats"]["plant"], facts["stats"].get(kind, {})
-    m = compute_metrics(read_trace(out))
     rt = summary(plant, ctrl, sc.period, steal=facts.get("steal"))
     row = {k: rt[k] for k in ("control_delay", "deadlines", "deadline_misses", "deadline_met_share",
                               "zero_torque_steps", "tick_jitter_median", "tick_jitter_p99", "tick_jitter_max",
                               "round_trip_median", "round_trip_p99", "plant_cpu_per_period",
                               "controller_cpu_per_period", "steal", "missed_periods")}
-    row.update(loadavg=load, rebounds=m["rebounds"], max_impact_speed=m["max_impact_speed"],
-               final_speed_error=m["final_speed_error"], samples=int(len(read_trace(out).t)),
+    row["loadavg"] = load
+    try:
+        trace = read_trace(out)
+    except ConfigError as exc:
+        # a bag without the samples (the run itself would fail as incomplete): a row that says so,
+        # not the end of the benchmark
+        row.update(bag_error=str(exc), expected=sc.n_steps + 1)
+        _rm(out)
+        return row
+    m = compute_metrics(trace)
+    row.update(rebounds=m["rebounds"], max_impact_speed=m["max_impact_speed"],
+               final_speed_error=m["final_speed_error"], samples=int(len(trace.t)),
                expected=sc.n_steps + 1, equal_to_sim=equal_to_sim(out, sc, kind, rt["control_delay"],
                                          (node_params or {}).get("controller", {}).get("solver")),
                plant_tick_cpu=plant.get("tick_cpu_per_period"), plant_loop_cpu=plant.get("loop_cpu_per_period"),
@@ -199,6 +209,8 @@ def fmt(r: dict) -> str:
     if "rebounds" in r:
         s += (f"; rebounds {r['rebounds']}, max impact {r['max_impact_speed']:.3f} rad/s, samples "
               f"{r['samples']}/{r['expected']}, = sim to {r['equal_to_sim']}")
+    if "bag_error" in r:
+        s += f"; BAG UNREADABLE ({r['bag_error']})"
     return s
 
 

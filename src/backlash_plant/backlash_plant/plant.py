@@ -23,10 +23,10 @@ only if that fails is it bisected, at precomputed instants of the sample grid
 first and then anywhere, until each piece is either clear or holds a crossing
 that the slope bound proves unique, located by safeguarded Newton on the exact
 solution (|dt| < 1e-15 s). Off the grid the solution is ``exp(M t_j) exp(M h) xi``
-with ``t_j`` the nearest of the precomputed instants (``|h| <= dt/32``) and
-``exp(M h) xi`` its Taylor series on the Krylov vectors ``M^k xi`` of the
-segment, truncated where the remainder is below 2**-56 in the balanced 1-norm
-(``expm`` only where that would take more than 30 terms). Pieces shorter than 1e-13 s that can neither be
+with ``t_j`` the nearest precomputed instant (``|h| <= dt/32``) and ``exp(M h)``
+its Taylor series, the rows ``Ev exp(M t_j) M^k`` precomputed, truncated where
+the remainder is below 2**-56 in the balanced 1-norm (``expm`` where that would
+take more than 30 terms). Pieces shorter than 1e-13 s that can neither be
 cleared nor shown to cross are treated as clear: a dip hidden in them is less
 than ``max|g''| * 1.25e-27 s^2`` deep.
 
