@@ -43,6 +43,11 @@ class CdrTemplate:
             self.offsets.append(off)
         end = cdr_end(raw) if stamp_field == "header" else len(raw)
         self.buf = bytearray(raw[:end])
+        if stamp_field == "header":
+            # rclpy's serializer leaves the alignment padding uninitialised: zeroed, the bytes of
+            # one layout are the same in every process (RawLayout, reproducible bags)
+            for a, b in cdr_padding(self.buf):
+                self.buf[a:b] = bytes(b - a)
         self.stamp_offset = 4          # first field after the encapsulation header
 
     def pack(self, stamp_ns: int, *values) -> bytes:
@@ -123,6 +128,34 @@ def cdr_end(raw: bytes) -> int:
         if count:
             s = _align(s, 8) + 8 * count
     return 4 + s
+
+
+def cdr_padding(raw) -> list:
+    """(start, end) byte ranges of the alignment padding of a serialized JointState (offsets in
+    ``raw``, encapsulation header included). CDR leaves their content unspecified."""
+    out = []
+    b = memoryview(raw)[4:]
+
+    def align(s: int, n: int) -> int:
+        e = _align(s, n)
+        if e > s:
+            out.append((4 + s, 4 + e))
+        return e
+    s = 8
+    s += 4 + _U32.unpack_from(b, s)[0]          # frame_id
+    s = align(s, 4)
+    count = _U32.unpack_from(b, s)[0]
+    s += 4
+    for _ in range(count):
+        s = align(s, 4)
+        s += 4 + _U32.unpack_from(b, s)[0]
+    for _ in range(3):
+        s = align(s, 4)
+        count = _U32.unpack_from(b, s)[0]
+        s += 4
+        if count:
+            s = align(s, 8) + 8 * count
+    return out
 
 
 def _named_raw(names, values, name: str, field: str, topic: str) -> float:
@@ -255,27 +288,42 @@ class ClockTemplate:
 
 class RawLayout:
     """Fast reading of messages serialized exactly as ``template`` (a :class:`CdrTemplate`) lays
-    them out: same length, and the same bytes everywhere except the stamp and the patched
-    doubles (names, array lengths, padding). :meth:`parse` then reads the stamp and the doubles
-    with one ``struct`` call (about 1 us, against 5-10 us for the generic parser); anything else,
-    e.g. a message of another publisher whose padding bytes differ, gives None and the caller
-    uses the generic parser, which accepts every valid layout."""
+    them out: the same bytes everywhere except the stamp, the patched doubles
+    and the alignment padding (names, array lengths). :meth:`parse` then reads the stamp and the
+    doubles with one ``struct`` call (about 1 us, against 5-10 us for the generic parser);
+    anything else gives None and the caller uses the generic parser, which accepts every valid
+    layout. Padding is not compared: rclpy's serializer leaves it uninitialised, so it differs
+    from process to process (compared, it sent every message of another node to the generic
+    parser). Trailing bytes are not compared either: the compared ones fix every array length,
+    so the message ends at ``length``, and rclpy's serializer returns a few bytes more for some
+    layouts (a command: 68 bytes, 60 of them the message; the rest as uninitialised as the
+    padding)."""
 
     def __init__(self, template: CdrTemplate):
         buf = bytes(template.buf)
         offs = list(template.offsets)
         self.length = len(buf)
         order = sorted(range(len(offs)), key=lambda i: offs[i])
-        segs, fmt, pos = [], "<4xiI", 12
+        fmt, pos = "<4xiI", 12
+        care = bytearray(b"\x01") * len(buf)          # the bytes that must equal the template's
+        care[:12] = bytes(12)                          # encapsulation (checked apart) and stamp
+        for a, b in cdr_padding(buf):
+            care[a:b] = bytes(b - a)
         for i in order:
             o = offs[i]
             if o > pos:
-                segs.append((pos, o, buf[pos:o]))
                 fmt += f"{o - pos}x"
             fmt += "d"
             pos = o + 8
-        if pos < len(buf):
-            segs.append((pos, len(buf), buf[pos:]))
+            care[o:o + 8] = bytes(8)
+        segs, a = [], None
+        for j in range(len(buf) + 1):
+            if j < len(buf) and care[j]:
+                if a is None:
+                    a = j
+            elif a is not None:
+                segs.append((a, j, buf[a:j]))
+                a = None
         self._head = buf[:4]
         self._segs = segs
         self._struct = struct.Struct(fmt)
@@ -283,8 +331,8 @@ class RawLayout:
 
     def parse(self, raw: bytes):
         """(stamp_ns, value_0, value_1, ...) in the template's field order, or None."""
-        if len(raw) != self.length or raw[:4] != self._head:
-            return None
+        if len(raw) < self.length or raw[:4] != self._head:
+            return None                # bytes past the length are not the message's (see below)
         for a, b, want in self._segs:
             if raw[a:b] != want:
                 return None
