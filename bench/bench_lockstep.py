@@ -5,9 +5,11 @@ Set-ups, each for PI and MPC (DAQP):
 * ``one-process``: plant, controller and profile nodes in this process on one EventsExecutor;
 * ``processes``: each node its own process (``backlash run``'s orchestration), without the
   recorder: ``receive`` executor (default: callbacks on the EventsExecutor), the same with
-  ``receive`` waitset (each node's loop waits on an rcl wait set and takes its messages itself), with plant and controller pinned to CPUs 0 and 1 (``--pin-cpus``), with
-  the recorder (= ``backlash run``: the per-sample topics in the nodes' batches, record_batch), and
-  with the recorder on readers of its own (``recdirect``: a second reader on each per-sample topic);
+  ``receive`` waitset (each node's loop waits on an rcl wait set and takes its messages itself),
+  with plant and controller pinned to CPUs 0 and 1 (``--pin-cpus``), with the recorder
+  (= ``backlash run``: the per-sample topics in the nodes' batches, record_batch), the same pinned
+  (``recpin``), and with the recorder on readers of its own (``recdirect``: a second reader on each
+  per-sample topic);
 * the floor, in the same run (``bench/pingpong.py``): a bare two-process rclpy ping-pong, one
   JointState each way, on an EventsExecutor (``executor``) and on a wait set (``waitset``).
 
@@ -16,7 +18,7 @@ The figure is the plant's own count: steps done / wall time from sample 0 to the
 steps/s (250 us per period). Each row gives its ratio to the EventsExecutor ping-pong measured in
 the same run.
 
-    .venv/bin/python bench/bench_lockstep.py [--steps N] [--repeat R] [--json] [--only one,proc,exe,pin,rec,recdirect,floor]
+    .venv/bin/python bench/bench_lockstep.py [--steps N] [--repeat R] [--json] [--only one,proc,exe,pin,rec,recpin,recdirect]
 """
 from __future__ import annotations
 
@@ -127,7 +129,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=4000, help="steps per run (default 4000 = 1 s simulated)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--domain-id", type=int, default=int(os.environ.get("BENCH_DOMAIN_ID", "79")))
-    ap.add_argument("--only", default=None, help="comma-separated set-ups: one, proc, exe, pin, rec, recdirect "
+    ap.add_argument("--only", default=None, help="comma-separated set-ups: one, proc, exe, pin, rec, recpin, recdirect "
                     "(floor: the floor only; it is measured in every run)")
     ap.add_argument("--controllers", default="pi,mpc")
     ap.add_argument("--json", action="store_true")
@@ -136,7 +138,7 @@ def main(argv=None) -> int:
     path = scenario_file(a.steps, tmp)
     setups = [("one-process", "one"), ("processes", "proc"), ("processes, receive waitset", "exe"),
               ("processes, pinned CPUs", "pin"), ("processes + recorder", "rec"),
-              ("processes + recorder, own readers", "recdirect")]
+              ("processes + recorder, pinned CPUs", "recpin"), ("processes + recorder, own readers", "recdirect")]
     rows = []
     floor = {}
     from backlash_common.stats import StealMeter
@@ -161,7 +163,8 @@ def main(argv=None) -> int:
                 if key == "one":
                     vals.append(one_process(path, kind, a.domain_id))
                 else:
-                    vals.append(processes(path, kind, a.domain_id, key in ("rec", "recdirect"), tmp, pin=key == "pin",
+                    vals.append(processes(path, kind, a.domain_id, key in ("rec", "recpin", "recdirect"), tmp,
+                                          pin=key in ("pin", "recpin"),
                                           receive="waitset" if key == "exe" else "executor",
                                           record_batch=key != "recdirect"))
             rows.append({"controller": kind, "setup": label, "steps": a.steps, "runs": vals,

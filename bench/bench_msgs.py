@@ -10,6 +10,11 @@ with the topics' QoS and no subscriber: the serialization and the middleware's w
 the delivery to a reader, which depends on the reader). Rounds
 alternate between the layouts; the median of the rounds per message is reported, and the load
 average and the host's CPU steal over the run.
+
+And the read side: joint_states and motor_torque_command as another process's rclpy serializer
+writes them (padding bytes uninitialised), parsed by ``cdr.parse_*_raw`` (the fast path when the
+layout matches) against the generic parser (``cdr.decode_joint_state``), with the fast path's hit
+rate.
 """
 from __future__ import annotations
 
@@ -17,7 +22,57 @@ import argparse
 import json
 import os
 import statistics
+import subprocess
+import sys
 import time
+
+# another process serializes the messages: its padding bytes are its own
+_FOREIGN = """
+import sys, rclpy.serialization as S
+from backlash_common import topics as T
+n = int(sys.argv[1])
+for k in range(n):
+    js = S.serialize_message(T.joint_states(k * 250_000, [0.01 * k, 0.02, 0.003 * k, 0.004, 1.5], 0.5, -0.25))
+    cmd = S.serialize_message(T.motor_torque_command(k * 250_000, 0.1 * k))
+    for b in (js, cmd):
+        sys.stdout.buffer.write(len(b).to_bytes(4, "little") + b)
+"""
+
+
+def _foreign(n: int):
+    out = subprocess.run([sys.executable, "-c", _FOREIGN, str(n)], capture_output=True, check=True,
+                         timeout=120).stdout
+    js, cmd, i = [], [], 0
+    while i < len(out):
+        m = int.from_bytes(out[i:i + 4], "little")
+        (js if len(js) == len(cmd) else cmd).append(bytes(out[i + 4:i + 4 + m]))
+        i += 4 + m
+    return js, cmd
+
+
+def _parse_bench(n: int, rounds: int):
+    from backlash_common import cdr
+    js, cmd = _foreign(n)
+    cases = {"joint_states": (js, cdr.parse_joint_states_raw, "js"),
+             "motor_torque_command": (cmd, cdr.parse_motor_torque_command_raw, "cmd")}
+    res = {}
+    for name, (msgs, parse, fast) in cases.items():
+        lay = cdr._fast(fast)
+        hits = sum(lay.parse(m) is not None for m in msgs)
+        tp, tg = [], []
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            for m in msgs:
+                parse(m)
+            t1 = time.perf_counter()
+            for m in msgs:
+                cdr.decode_joint_state(m)
+            t2 = time.perf_counter()
+            tp.append((t1 - t0) / len(msgs) * 1e6)
+            tg.append((t2 - t1) / len(msgs) * 1e6)
+        res[name] = {"fast_hits": round(hits / len(msgs), 4), "parse_us": round(statistics.median(tp), 3),
+                     "generic_us": round(statistics.median(tg), 3)}
+    return res
 
 
 def _steal():
@@ -80,17 +135,21 @@ def main(argv=None) -> int:
         node.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
+    parse = _parse_bench(min(a.n, 20000), a.rounds)
     st1, tot1 = _steal()
     out = {name: {"bytes": r["bytes"], "pack_us": round(statistics.median(r["pack_us"]), 3),
                   "pack_publish_us": round(statistics.median(r["publish_us"]), 3)} for name, r in res.items()}
     meta = {"n": a.n, "rounds": a.rounds, "load_average": [round(load0, 2), round(os.getloadavg()[0], 2)],
             "steal_percent": round(100.0 * (st1 - st0) / max(1, tot1 - tot0), 2)}
     if a.json:
-        print(json.dumps({"layouts": out, **meta}))
+        print(json.dumps({"layouts": out, "parse": parse, **meta}))
     else:
         print(f"{'layout':34s} {'bytes':>5s} {'pack [us]':>10s} {'pack+publish [us]':>18s}")
         for name, r in out.items():
             print(f"{name:34s} {r['bytes']:5d} {r['pack_us']:10.3f} {r['pack_publish_us']:18.3f}")
+        print(f"{'read (another process serialized)':34s} {'fast path':>9s} {'parse [us]':>10s} {'generic [us]':>12s}")
+        for name, r in parse.items():
+            print(f"{name:34s} {100 * r['fast_hits']:8.1f}% {r['parse_us']:10.3f} {r['generic_us']:12.3f}")
         print(f"load average {meta['load_average'][0]} -> {meta['load_average'][1]}, steal {meta['steal_percent']} %")
     return 0
 
