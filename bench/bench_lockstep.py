@@ -119,9 +119,15 @@ def pingpong(steps: int, domain: int, mode: str, tmp: Path) -> float:
         subprocess.run([sys.executable, script, "ping", "--out", str(out)] + args, env=env, timeout=180,
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)
     finally:
-        pong.kill()
-        pong.wait()
-    return json.loads(out.read_text())["round_trips_per_s"]
+        try:                           # the pong ends itself after the last answer
+            pong.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            pong.kill()
+            pong.wait()
+    res = json.loads(out.read_text())
+    if "round_trips_per_s" not in res:
+        raise SystemExit(f"bench_lockstep: the ping-pong did not finish its {steps} round trips in 120 s")
+    return res["round_trips_per_s"]
 
 
 def main(argv=None) -> int:

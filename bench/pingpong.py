@@ -115,6 +115,10 @@ def main(argv=None) -> int:
             print(json.dumps(res))
     else:
         spin(180)
+        # linger: destroyed right after its last publish, the writer can take that answer with it
+        # (the ping then waited out its 120 s, about one run in six)
+        state["done"] = False
+        spin(1.0)
     if sub is not None:
         sub.destroy()
     node.destroy_node()
