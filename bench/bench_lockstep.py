@@ -148,6 +148,8 @@ def main(argv=None) -> int:
     rows = []
     floor = {}
     from backlash_common.stats import StealMeter
+    from hostspeed import calibrate
+    speed = calibrate()
     steal = StealMeter()
     steal.start()
     if True:                      # the floor, always: every row's ratio is to this run's floor
@@ -189,12 +191,13 @@ def main(argv=None) -> int:
         load = None
     steal.stop()
     if a.json:
-        json.dump({"rows": rows, "loadavg": load, "cpus": os.cpu_count(), "floor": floor, "steal": steal.share},
-                  sys.stdout)
+        json.dump({"rows": rows, "loadavg": load, "cpus": os.cpu_count(), "floor": floor, "steal": steal.share,
+                   "host_speed": speed}, sys.stdout)
         print()
     else:
-        print(f"load average {load}, {os.cpu_count()} CPUs, host CPU steal {100 * (steal.share or 0):.1f} %; goals: >= 0.9x the ping-pong without the recorder, "
-              f">= 0.75x with it")
+        print(f"load average {load}, {os.cpu_count()} CPUs, host CPU steal {100 * (steal.share or 0):.1f} %, "
+              f"host speed {speed['python_us']:.0f} / {speed['numpy_us']:.0f} us (bench/hostspeed.py); "
+              "goals: >= 0.9x the ping-pong without the recorder, >= 0.75x with it")
     return 0
 
 

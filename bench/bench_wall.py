@@ -8,7 +8,8 @@ Each run reports, from the nodes' own counters (``backlash_tools.deadlines``) an
   (sample k published -> command of k received by the plant) median / p99;
 * CPU per period (process CPU time, every thread) of plant and controller;
 * the host's CPU steal over the run (/proc/stat) and the load average before it: this machine is a
-  VM shared with other work, every wall-clock figure must be read with them;
+  VM shared with other work, every wall-clock figure must be read with them; and, once before the
+  runs, the host's speed (``bench/hostspeed.py``: steal does not show all a host takes);
 * the paper's claims (rebounds, max impact speed) and *= sim*: the samples up to which the bag equals
   ``backlash sim --control-delay N`` bit for bit (all of them when no deadline changed the torque).
 
@@ -227,6 +228,10 @@ def main(argv=None) -> int:
     ap.add_argument("--wait-max", type=float, default=600.0)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
+    from hostspeed import calibrate
+    speed = calibrate()
+    print(f"host speed: {speed['python_us']:.0f} us Python, {speed['numpy_us']:.0f} us numpy "
+          "(bench/hostspeed.py)", flush=True, file=sys.stderr if a.json else sys.stdout)
     tmp = Path(scratch("bench-wall-"))
     paper = REPO / "scenarios" / "paper_fig3.yaml"
     rows = []
@@ -277,7 +282,7 @@ def main(argv=None) -> int:
             print(f"{name:12s} delay {r.get('control_delay')}: {fmt(r)}", flush=True,
                   file=sys.stderr if a.json else sys.stdout)
     if a.json:
-        json.dump({"rows": rows, "cpus": os.cpu_count()}, sys.stdout)
+        json.dump({"rows": rows, "cpus": os.cpu_count(), "host_speed": speed}, sys.stdout)
         print()
     else:
         print(f"{os.cpu_count()} CPUs; goals: met >= 99 % at steal < 5 %, 0 zero torque, jitter p99 < 50 us, "
