@@ -53,6 +53,9 @@ def bad(**changes):
     (bad(reference=[{"t": 0.0, "value": 1.0}, {"t": 0.0751, "value": 2.0}]), r"reference\[1\]\.t"),
     (bad(reference=[{"t": 0.1, "value": 1.0}]), r"reference\[0\]\.t"),
     (bad(reference=[{"t": 0.0, "value": float("nan")}]), r"reference\[0\]\.value"),
+    # found by test_properties_loaders: t / period overflowed to inf (an OverflowError, not a refusal)
+    (bad(reference=[{"t": 0.0, "value": 1.0}, {"t": 4.49423283715579e304, "value": 2.0}]),
+     r"reference\[1\]\.t = 4.49.*<= 3600 s"),
     (bad(reference=[]), "reference"),
     (bad(load_torque=[{"t": 0.0, "value": 1.0, "slope": 2}]), "unknown key"),
     (bad(initial={"type": "spinning"}), "initial.type"),

@@ -24,6 +24,8 @@ _TOP_KEYS = {"name", "description", "duration", "period", "initial", "reference"
              "estimator"}
 #: the largest computational delay a scenario may ask for [samples]
 MAX_CONTROL_DELAY = 100
+#: the longest run (duration), and the latest breakpoint of a profile [s]
+MAX_DURATION = 3600.0
 _INITIAL_TYPES = ("rest", "steady", "state")
 
 
@@ -52,7 +54,7 @@ class Profile:
                 raise ConfigError(f"{where}: unknown key(s) {sorted(unknown)}; allowed: interp, t, value")
             if "t" not in item or "value" not in item:
                 raise ConfigError(f"{where}: needs both t [s] and value")
-            t = check_real(where, "t", item["t"], ge=0.0, unit="s")
+            t = check_real(where, "t", item["t"], ge=0.0, le=MAX_DURATION, unit="s")
             v = check_real(where, "value", item["value"])
             interp = check_choice(where, "interp", item.get("interp", "step"), ("step", "linear"))
             k = t / period
@@ -179,7 +181,7 @@ class Scenario:
         if not isinstance(name, str) or not name:
             raise ConfigError(f"scenario.name = {name!r}: must be a non-empty string")
         period = check_real("scenario", "period", data.get("period", SAMPLE_PERIOD), gt=0.0, le=1.0, unit="s")
-        duration = check_real("scenario", "duration", data["duration"], gt=0.0, le=3600.0, unit="s")
+        duration = check_real("scenario", "duration", data["duration"], gt=0.0, le=MAX_DURATION, unit="s")
         if abs(duration / period - round(duration / period)) > 1e-6:
             raise ConfigError(f"scenario.duration = {duration!r}: must be a multiple of period = {period!r} s")
         plant = PlantParams.from_dict(_mapping(data.get("plant"), "plant"))
