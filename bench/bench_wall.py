@@ -23,6 +23,8 @@ Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog)
     nort-pi                   --no-realtime (no SCHED_FIFO, no pinning, no mlockall)
     nolock-pi, noaff-pi       real time without lock_memory / without CPU pinning
     recfifo-pi                the recorder at SCHED_FIFO 40 (below the loop, above everything else)
+    margin-pi, margin-mpc     paper-* with the plant's wake_margin (--wake-margin, default 40 us:
+                              sleep to 40 us before each deadline, busy-wait the rest)
     timer-pi                  the previous loop design: plant on a 4 kHz rclpy timer, controller
                               on its own 4 kHz timer (wall_loop:=timer, trigger:=timer)
     floor                     bench/wall_floor.py: the same loop with nothing in it (no physics, no
@@ -221,6 +223,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--seconds-long", type=float, default=60.0)
     ap.add_argument("--floor-seconds", type=float, default=10.0)
+    ap.add_argument("--wake-margin", type=float, default=40e-6, help="margin-* runs: the plant's wake_margin [s]")
     ap.add_argument("--hog", type=float, default=0.2, help="share of each CPU the hog takes (hog-* runs)")
     ap.add_argument("--domain-id", type=int, default=int(os.environ.get("BENCH_DOMAIN_ID", "90")))
     ap.add_argument("--wait-load", type=float, default=None, metavar="L",
@@ -268,6 +271,8 @@ def main(argv=None) -> int:
                     kw["recorder_priority"] = 40
                 elif setup == "timer":
                     kw["node_params"] = {"plant": {"wall_loop": "timer"}, "controller": {"trigger": "timer"}}
+                elif setup == "margin":
+                    kw["node_params"] = {"plant": {"wake_margin": a.wake_margin}}
                 elif setup == "hog":
                     procs = hog(a.hog, 60.0)
                     time.sleep(0.5)

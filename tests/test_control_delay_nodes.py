@@ -226,6 +226,32 @@ def test_realtime_refused_warns_once_and_goes_on(monkeypatch):
         {"thread_priority": 0, "cpu_affinity": None, "lock_memory": False}
 
 
+def test_wait_until_sleeps_to_the_margin_then_spins_to_the_deadline(monkeypatch):
+    """wait_until(t, margin): one sleep to t - margin, then the clock is polled until t; a wake-up
+    past t returns at once; a sleep a signal ended early (before t - margin) returns without
+    spinning (the caller sees now < t). Fake clock: no timing."""
+    import backlash_common.realtime as R
+    slept, clock = [], []
+
+    def fake_sleep(t):
+        slept.append(t)
+
+    def fake_now():
+        return clock.pop(0)
+    monkeypatch.setattr(R, "sleep_until", fake_sleep)
+    monkeypatch.setattr(R.time, "monotonic_ns", fake_now)
+    clock[:] = [960, 975, 990, 1000, 1005]         # woke 40 ns early, polled until the deadline
+    assert R.wait_until(1000, 40) == 1000 and slept == [960] and clock == [1005]
+    slept.clear()
+    clock[:] = [1012]                             # woke late: nothing to spin
+    assert R.wait_until(1000, 40) == 1012 and slept == [960] and clock == []
+    clock[:] = [700, 800]                         # a signal ended the sleep: back to the caller
+    assert R.wait_until(1000, 40) == 700 and clock == [800]
+    slept.clear()
+    clock[:] = [990]                              # no margin: sleep to the deadline, no polling
+    assert R.wait_until(1000) == 990 and slept == [1000] and clock == []
+
+
 def test_realtime_parameters_of_the_wall_run():
     from backlash_tools.launch import realtime_params
     assert realtime_params("plant", [0, 1]) == {"thread_priority": 60, "lock_memory": True, "cpu_affinity": [0]}

@@ -184,6 +184,9 @@ def test_timeout_bounds_the_run(tmp_path):
     (["paper_fig3", "--controller", "pi", "--solver", "osqp"], "--solver applies to the MPC only"),
     (["paper_fig3", "--controller", "pi", "--config", "fancy"], "fancy"),
     (["paper_fig3", "--controller", "pi", "--timeout", "-1"], "--timeout"),
+    (["paper_fig3", "--controller", "pi", "--wake-margin", "40e-6"], "--wake-margin: wall clock only"),
+    (["paper_fig3", "--controller", "pi", "--clock", "wall", "--wake-margin", "0.5"],
+     "--wake-margin 0.5: must be finite, >= 0 and <= 0.01 s"),
 ])
 def test_bad_arguments(args, text, tmp_path):
     p = run_cli(["run"] + args + ["--out", str(tmp_path / "bag")], timeout=60)

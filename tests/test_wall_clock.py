@@ -29,8 +29,10 @@ RT_KEYS = ("control_delay", "samples", "deadlines", "deadline_misses", "deadline
            "controller_cpu_per_period", "steal")
 
 
-@pytest.mark.parametrize("kind", ["pi", "mpc"])
-def test_wall_run_semantics(kind, tmp_path):
+@pytest.mark.parametrize("kind,margin", [("pi", 0.0), ("mpc", 40e-6)])
+def test_wall_run_semantics(kind, margin, tmp_path):
+    """(The MPC's run with a wake margin: the plant busy-waits the last 40 us before each tick;
+    the same semantics.)"""
     path = write_scenario(tmp_path / "short.yaml", duration=0.1)
     sc = load_scenario(path)
     n, pns, N = sc.n_steps, sc.period_ns, 2
@@ -39,7 +41,7 @@ def test_wall_run_semantics(kind, tmp_path):
     # semantics only: --no-realtime, so that parallel test runs never compete at SCHED_FIFO (the
     # real-time settings are checked in test_run.py::test_run_wall_clock)
     p = run_cli(["run", str(path), "--controller", kind, "--clock", "wall", "--no-realtime", "--out", str(out),
-                 "--json"], env=marked_env(marker))
+                 "--json"] + (["--wake-margin", repr(margin)] if margin else []), env=marked_env(marker))
     assert p.returncode == 0, p.stderr[-3000:]
     m = json.loads(p.stdout)
     # a tick more than catchup_publish periods late publishes only the newest of the samples it
@@ -51,6 +53,7 @@ def test_wall_run_semantics(kind, tmp_path):
     assert set(RT_KEYS) <= set(rt), set(RT_KEYS) - set(rt)
     assert rt["deadlines"] == n - N and 0 <= rt["deadline_misses"] <= n - N
     assert rt["steal"] is None or 0.0 <= rt["steal"] <= 1.0
+    assert rt["plant_realtime"]["wake_margin"] == margin
     assert not stack_processes(marker)
 
     js, gs, cmd, _cs = read_bag(out)

@@ -6,7 +6,8 @@ does to its update thread (the middleware's threads keep normal scheduling: see 
 locks the process's memory (``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE)``). Where the OS refuses (no privilege,
 a CPU this process may not use) it warns once and goes on, as ros2_control's
 ``controller_manager`` does. :func:`sleep_until` sleeps to an absolute CLOCK_MONOTONIC time
-(``clock_nanosleep(TIMER_ABSTIME)``): a loop on absolute deadlines never accumulates drift.
+(``clock_nanosleep(TIMER_ABSTIME)``): a loop on absolute deadlines never accumulates drift;
+:func:`wait_until` the same with an optional busy-waited margin before the deadline.
 
 No ROS here; the nodes call it with their logger's ``warning``.
 """
@@ -16,6 +17,7 @@ import ctypes
 import ctypes.util
 import os
 import threading
+import time
 
 _libc = None
 _TS = None
@@ -50,6 +52,19 @@ def sleep_until(t_ns: int) -> None:
         _TS = _Timespec()
     _TS.tv_sec, _TS.tv_nsec = divmod(int(t_ns), 1_000_000_000)
     lib.clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, ctypes.byref(_TS), None)
+
+
+def wait_until(t_ns: int, margin_ns: int = 0) -> int:
+    """Wait until CLOCK_MONOTONIC reaches ``t_ns``; returns the time of return (``now < t_ns``:
+    a signal ended the sleep). With ``margin_ns`` > 0 it sleeps to ``t_ns - margin_ns`` and
+    busy-waits the rest ("sleep, then spin"), so it returns on time whenever the kernel's wake-up
+    latency is below the margin, at the cost of the CPU spent spinning."""
+    sleep_until(t_ns - margin_ns)
+    now = time.monotonic_ns()
+    if margin_ns and t_ns - margin_ns <= now < t_ns:
+        while now < t_ns:
+            now = time.monotonic_ns()
+    return now
 
 
 #: SCHED_RR priority of the middleware's threads when the loop runs at SCHED_FIFO (0: leave them)

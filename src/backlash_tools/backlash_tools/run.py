@@ -2,7 +2,7 @@
 
     backlash run SCENARIO --controller mpc|pi [--config NAME] [--solver NAME] [--clock sim|wall]
                  [--control-delay N] --out BAG_DIR [--json] [--timeout S] [--domain-id N] [--logs DIR]
-                 [--pin-cpus] [--no-realtime] [--namespace NS]
+                 [--pin-cpus] [--no-realtime] [--wake-margin S] [--namespace NS]
 
 Starts ``recorder_node`` (bag ``BAG_DIR``), ``profile_node``, the controller node and
 ``plant_node``, runs the scenario to its end and stops them (``launch.py``; processes, clean-up
@@ -73,6 +73,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-realtime", action="store_true",
                    help="wall clock: no SCHED_FIFO, CPU pinning or memory locking (default: plant, controller "
                         "and profile at FIFO 60/55/50, plant and controller on CPUs of their own, memory locked)")
+    p.add_argument("--wake-margin", type=float, default=None, metavar="S",
+                   help="wall clock: the plant sleeps to S seconds before each tick's deadline and "
+                        "busy-waits the rest (its node parameter wake_margin; e.g. 40e-6 trades CPU for "
+                        "tick jitter, docs/BENCHMARKS.md; default 0: sleep to the deadline)")
     p.add_argument("--no-record", action="store_true", help=argparse.SUPPRESS)   # benchmarks
     return p
 
@@ -100,6 +104,17 @@ def main(argv=None) -> int:
     from .launch import check_choices, resolve_delay
     check_choices(args.controller, args.config, args.solver)
     args.control_delay = resolve_delay(scenario, args.clock, args.control_delay)
+    node_params = None
+    if args.wake_margin is not None:
+        if args.clock != "wall":
+            raise ConfigError("--wake-margin: wall clock only (--clock wall)")
+        from backlash_common.parameters import NodeConfigError
+        from backlash_plant.plant_node import WAKE_MARGIN
+        try:
+            WAKE_MARGIN.check(args.wake_margin)
+        except NodeConfigError:
+            raise ConfigError(f"--wake-margin {args.wake_margin!r}: must be {WAKE_MARGIN.constraints()}") from None
+        node_params = {"plant": {"wake_margin": args.wake_margin}}
 
     def progress(text):
         if not args.json:
@@ -112,7 +127,7 @@ def main(argv=None) -> int:
                     clock=args.clock, timeout=args.timeout, domain_id=args.domain_id, logs=logs,
                     record=not args.no_record, progress=progress, pin_cpus=args.pin_cpus,
                     namespace=args.namespace, control_delay=args.control_delay,
-                    realtime=not args.no_realtime)
+                    realtime=not args.no_realtime, node_params=node_params)
     except RunError as exc:
         print(f"backlash run: error: {exc}\n(node logs in {logs})", file=sys.stderr)
         return 1
