@@ -110,36 +110,17 @@ def parse_joint_state_cdr(raw: bytes):
     return T.checked_stamp(sec, nsec, "JointState"), names, arrays[0], arrays[1], arrays[2]
 
 
-def cdr_end(raw: bytes) -> int:
-    """Length of a serialized JointState without trailing bytes."""
-    b = raw[4:]
-    s = 8
-    s += 4 + _U32.unpack_from(b, s)[0]
-    s = _align(s, 4)
-    count = _U32.unpack_from(b, s)[0]
-    s += 4
-    for _ in range(count):
-        s = _align(s, 4)
-        s += 4 + _U32.unpack_from(b, s)[0]
-    for _ in range(3):
-        s = _align(s, 4)
-        count = _U32.unpack_from(b, s)[0]
-        s += 4
-        if count:
-            s = _align(s, 8) + 8 * count
-    return 4 + s
-
-
-def cdr_padding(raw) -> list:
-    """(start, end) byte ranges of the alignment padding of a serialized JointState (offsets in
-    ``raw``, encapsulation header included). CDR leaves their content unspecified."""
-    out = []
+def _layout(raw):
+    """(end, padding) of a serialized JointState: its length without trailing bytes, and the
+    (start, end) byte ranges of its alignment padding (offsets in ``raw``, encapsulation header
+    included)."""
+    pad = []
     b = memoryview(raw)[4:]
 
     def align(s: int, n: int) -> int:
         e = _align(s, n)
         if e > s:
-            out.append((4 + s, 4 + e))
+            pad.append((4 + s, 4 + e))
         return e
     s = 8
     s += 4 + _U32.unpack_from(b, s)[0]          # frame_id
@@ -155,7 +136,18 @@ def cdr_padding(raw) -> list:
         s += 4
         if count:
             s = align(s, 8) + 8 * count
-    return out
+    return 4 + s, pad
+
+
+def cdr_end(raw: bytes) -> int:
+    """Length of a serialized JointState without trailing bytes."""
+    return _layout(raw)[0]
+
+
+def cdr_padding(raw) -> list:
+    """(start, end) byte ranges of the alignment padding of a serialized JointState (offsets in
+    ``raw``, encapsulation header included). CDR leaves their content unspecified."""
+    return _layout(raw)[1]
 
 
 def _named_raw(names, values, name: str, field: str, topic: str) -> float:
