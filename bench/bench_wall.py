@@ -25,6 +25,7 @@ Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog)
     recfifo-pi                the recorder at SCHED_FIFO 40 (below the loop, above everything else)
     margin-pi, margin-mpc     paper-* with the plant's wake_margin (--wake-margin, default 40 us:
                               sleep to 40 us before each deadline, busy-wait the rest)
+    marginlong-pi, -mpc       long-* with the same wake margin
     timer-pi                  the previous loop design: plant on a 4 kHz rclpy timer, controller
                               on its own 4 kHz timer (wall_loop:=timer, trigger:=timer)
     floor                     bench/wall_floor.py: the same loop with nothing in it (no physics, no
@@ -249,9 +250,10 @@ def main(argv=None) -> int:
             if setup in ("floor", "floornorec"):
                 r = floor_run(a.floor_seconds, tmp, a.domain_id, recorder_fifo=int(kind or 0),
                               record=setup == "floor")
-            elif setup in ("long", "longdirect"):
+            elif setup in ("long", "longdirect", "marginlong"):
                 r = one_run(long_scenario(a.seconds_long, tmp), kind, tmp, a.domain_id,
-                            record_batch=setup == "long")
+                            record_batch=setup != "longdirect",
+                            node_params={"plant": {"wake_margin": a.wake_margin}} if setup == "marginlong" else None)
             else:
                 kw = {}
                 if setup == "delay1":
