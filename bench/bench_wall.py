@@ -237,6 +237,7 @@ def main(argv=None) -> int:
     print(f"host speed: {speed['python_us']:.0f} us Python, {speed['numpy_us']:.0f} us numpy "
           "(bench/hostspeed.py)", flush=True, file=sys.stderr if a.json else sys.stdout)
     tmp = Path(scratch("bench-wall-"))
+    margin = {"plant": {"wake_margin": a.wake_margin}}         # margin-*, marginlong-*
     paper = REPO / "scenarios" / "paper_fig3.yaml"
     rows = []
     for name in a.runs.split(","):
@@ -253,7 +254,7 @@ def main(argv=None) -> int:
             elif setup in ("long", "longdirect", "marginlong"):
                 r = one_run(long_scenario(a.seconds_long, tmp), kind, tmp, a.domain_id,
                             record_batch=setup != "longdirect",
-                            node_params={"plant": {"wake_margin": a.wake_margin}} if setup == "marginlong" else None)
+                            node_params=margin if setup == "marginlong" else None)
             else:
                 kw = {}
                 if setup == "delay1":
@@ -274,7 +275,7 @@ def main(argv=None) -> int:
                 elif setup == "timer":
                     kw["node_params"] = {"plant": {"wall_loop": "timer"}, "controller": {"trigger": "timer"}}
                 elif setup == "margin":
-                    kw["node_params"] = {"plant": {"wake_margin": a.wake_margin}}
+                    kw["node_params"] = margin
                 elif setup == "hog":
                     procs = hog(a.hog, 60.0)
                     time.sleep(0.5)

@@ -2,7 +2,7 @@
 timed before a benchmark, so runs of different sessions (or hours) can be compared.
 
 The CPU steal in /proc/stat does not show everything a shared host takes: on 2026-12-24 the same
-VM ran the floor loop at 202-208 us of CPU per period in the morning and 76-120 us two hours later,
+VM ran the floor loop at 202-208 us of CPU per period in the morning and 48-120 us two to three hours later,
 steal 0 % both times. The workload: 20,000 iterations of scalar Python arithmetic and 2,000 5x5
 numpy products (the plant's and the controllers' kind of work), median of 5 rounds.
 

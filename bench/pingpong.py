@@ -116,7 +116,7 @@ def main(argv=None) -> int:
     else:
         spin(180)
         # linger: destroyed right after its last publish, the writer can take that answer with it
-        # (the ping then waited out its 120 s, about one run in six)
+        # (the ping then waited out its 120 s: 3 of about 25 runs on 2026-12-24)
         state["done"] = False
         spin(1.0)
     if sub is not None:
