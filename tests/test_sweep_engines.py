@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from backlash_tools.sweep import plan_from_dict
-from backlash_tools.sweeprun import dask_engine, execute, pool_engine, serial_engine
+from backlash_tools.sweeprun import StopRequest, dask_engine, execute, pool_engine, serial_engine
 
 from test_sweep import read_csv, spec
 
@@ -31,6 +31,23 @@ def test_serial_engine_runs_here():
     plan = plan_from_dict(spec(grid={"plant.J_l": [4e-3]}, samples=1))
     res = list(serial_engine(plan.task(r) for r in plan.run_ids()))
     assert [r["run"] for r in res] == [0, 1] and set(facts(res)) == {os.getpid()}
+
+
+def test_a_stop_request_raises_at_once_or_at_the_engines_next_poll():
+    import multiprocessing as mp
+    import signal
+    with pytest.raises(KeyboardInterrupt):
+        StopRequest()(signal.SIGTERM, None)            # the serial engine: raised inside the run
+    plan = plan_from_dict(spec())
+    stop = StopRequest(defer=True)
+    engine = pool_engine((plan.task(r) for r in plan.run_ids()), 2, stop=stop)
+    first = next(engine)
+    stop(signal.SIGTERM, None)                          # deferred: noted, nothing raised here
+    assert stop.requested
+    with pytest.raises(KeyboardInterrupt):
+        for _ in engine:                                # the runs already done may still come
+            pass
+    assert first["run"] in range(8) and mp.active_children() == []   # the pool was shut down
 
 
 @pytest.mark.slow

@@ -200,20 +200,24 @@ def serial_engine(tasks):
         yield run_one(t)
 
 
-def pool_engine(tasks, workers: int):
-    """A local pool of ``workers`` spawned processes; at most 4 runs per worker in flight."""
+def pool_engine(tasks, workers: int, stop: "StopRequest | None" = None):
+    """A local pool of ``workers`` spawned processes; at most 4 runs per worker in flight.
+    ``stop`` (deferred) is polled every 0.1 s while waiting for a result."""
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     ex = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
     it = iter(tasks)
     pending = set()
+    poll = None if stop is None else STOP_POLL
     try:
         for t in it:
             pending.add(ex.submit(run_one, t))
             if len(pending) >= 4 * workers:
                 break
         while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            done, pending = wait(pending, timeout=poll, return_when=FIRST_COMPLETED)
+            if stop is not None:
+                stop.check()
             for f in sorted(done, key=id):
                 for t in it:
                     pending.add(ex.submit(run_one, t))
@@ -256,10 +260,12 @@ def dask_connect(address: str, workers: int):
         raise
 
 
-def dask_engine(tasks, address: str, workers: int, n_todo: int | None = None, conn=None):
+def dask_engine(tasks, address: str, workers: int, n_todo: int | None = None, conn=None,
+                stop: "StopRequest | None" = None):
     """Runs on Dask (``dask_connect(address, workers)``, or ``conn`` from it, closed at the end).
     Several runs go in one Dask task when there are many per worker thread (``dask_chunk``: fewer
-    scheduler round trips); at most 4 tasks per worker thread are in flight."""
+    scheduler round trips); at most 4 tasks per worker thread are in flight. ``stop`` (deferred)
+    is polled every 0.1 s while no result is ready."""
     import itertools
 
     from distributed import as_completed
@@ -283,7 +289,13 @@ def dask_engine(tasks, address: str, workers: int, n_todo: int | None = None, co
             submit(batch)
             if ac.count() >= 4 * slots:
                 break
-        for fut in ac:
+        while not ac.is_empty():
+            if stop is not None:
+                stop.check()
+                if not ac.has_ready():
+                    time.sleep(STOP_POLL)       # not an Event: the signal handler takes no lock
+                    continue
+            fut = next(ac)
             for batch in batches:
                 submit(batch)
                 break
@@ -307,6 +319,36 @@ def dask_chunk(n_todo: int, slots: int) -> int:
 # ---------------------------------------------------------------------- a whole sweep
 class Interrupted(Exception):
     """Ctrl-C or SIGTERM: the journal holds every run finished so far."""
+
+
+#: Seconds between two looks at a deferred stop request while an engine waits for results.
+STOP_POLL = 0.1
+
+
+class StopRequest:
+    """The SIGINT / SIGTERM handler of a sweep.
+
+    By default it raises KeyboardInterrupt where the main thread is (the serial engine: inside a
+    run, which holds no lock). With ``defer`` it only notes the request, and the engine raises it
+    at its next poll (``check``): an exception raised inside concurrent.futures' or Dask's own
+    code can leave a future's lock held, and the executor's shut-down then waits forever (seen:
+    SIGTERM during ``wait()``, the manager thread blocked in ``Future.cancel``). The handler sets a
+    plain attribute, no Event: it may run while the main thread holds that Event's lock.
+    """
+
+    def __init__(self, defer: bool = False):
+        self.defer = defer
+        self.requested = False
+
+    def __call__(self, signum, frame) -> None:
+        self.requested = True
+        if not self.defer:
+            raise KeyboardInterrupt
+
+    def check(self) -> None:
+        """Raise KeyboardInterrupt if a stop was requested."""
+        if self.requested:
+            raise KeyboardInterrupt
 
 
 class SweepError(RuntimeError):
@@ -339,20 +381,17 @@ def execute(plan: Plan, out, workers: int | None = None, dask: str | None = None
     if todo and warm and dask in (None, "local"):
         _warm_explicit(plan, todo)
     tasks = (plan.task(r, bag_dir) for r in todo)
+    stop = StopRequest(defer=True)
     if dask:
-        engine = dask_engine(tasks, dask, workers, n_todo=len(todo), conn=conn)
+        engine = dask_engine(tasks, dask, workers, n_todo=len(todo), conn=conn, stop=stop)
     elif workers > 1 and len(todo) > 1:
-        engine = pool_engine(tasks, min(workers, len(todo)))
+        engine = pool_engine(tasks, min(workers, len(todo)), stop=stop)
     else:
+        stop.defer = False
         engine = serial_engine(tasks)
     bar = Progress(plan.n_runs, len(done), stream=stream, enabled=progress)
     per_run, t0, first_at, last_at = [], time.perf_counter(), None, None
-    old_term = signal.getsignal(signal.SIGTERM)
-
-    def _term(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, _term)
+    old = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     interrupted, failure = False, None
     try:
         with open(out / JOURNAL, "a") as journal:
@@ -372,13 +411,11 @@ def execute(plan: Plan, out, workers: int | None = None, dask: str | None = None
             except Exception as exc:        # a run raised, a worker died, the scheduler went away
                 failure = exc
             finally:
-                try:
-                    engine.close()          # stop and reap the workers (also on an error)
-                except KeyboardInterrupt:   # a second Ctrl-C: finish the clean-up anyway
-                    engine.close()
-                    interrupted = True
+                stop.defer = True           # a second Ctrl-C must not abort the clean-up
+                engine.close()              # stop and reap the workers (also on an error)
     finally:
-        signal.signal(signal.SIGTERM, old_term)
+        for sig, h in old.items():
+            signal.signal(sig, h)
         if conn is not None:            # the engine closes it; not if it never started
             conn[0].close()
         bar.close()
