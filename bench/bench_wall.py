@@ -40,6 +40,8 @@ Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog)
                               that steals it)
 
     .venv/bin/python bench/bench_wall.py [--runs ...] [--repeat R] [--json]
+
+``--repeat R`` runs the list R times over (A B A B: the host's speed drifts within minutes).
 """
 from __future__ import annotations
 
@@ -240,55 +242,55 @@ def main(argv=None) -> int:
     margin = {"plant": {"wake_margin": a.wake_margin}}         # margin-*, marginlong-*
     paper = REPO / "scenarios" / "paper_fig3.yaml"
     rows = []
-    for name in a.runs.split(","):
+    # the set-ups alternate (A B A B, not A A B B): this host's speed drifts within minutes
+    for name in [n for _ in range(a.repeat) for n in a.runs.split(",")]:
         setup, _, kind = name.partition("-")
-        for _ in range(a.repeat):
-            procs = []
-            if a.wait_load is not None:
-                t_end = time.monotonic() + a.wait_max
-                while os.getloadavg()[0] >= a.wait_load and time.monotonic() < t_end:
-                    time.sleep(5)
-            if setup in ("floor", "floornorec"):
-                r = floor_run(a.floor_seconds, tmp, a.domain_id, recorder_fifo=int(kind or 0),
-                              record=setup == "floor")
-            elif setup in ("long", "longdirect", "marginlong"):
-                r = one_run(long_scenario(a.seconds_long, tmp), kind, tmp, a.domain_id,
-                            record_batch=setup != "longdirect",
-                            node_params=margin if setup == "marginlong" else None)
-            else:
-                kw = {}
-                if setup == "delay1":
-                    kw["delay"] = 1
-                elif setup == "direct":
-                    kw["record_batch"] = False
-                elif setup == "explicitc":
-                    kw["node_params"] = {"controller": {"solver": "explicit_c"}}
-                elif setup == "nort":
-                    kw["realtime"] = False
-                elif setup == "nolock":
-                    kw["node_params"] = {r: {"lock_memory": False} for r in ("plant", "controller", "profile")}
-                elif setup == "noaff":
-                    cpus = sorted(os.sched_getaffinity(0))
-                    kw["node_params"] = {r: {"cpu_affinity": cpus} for r in ("plant", "controller")}
-                elif setup == "recfifo":
-                    kw["recorder_priority"] = 40
-                elif setup == "timer":
-                    kw["node_params"] = {"plant": {"wall_loop": "timer"}, "controller": {"trigger": "timer"}}
-                elif setup == "margin":
-                    kw["node_params"] = margin
-                elif setup == "hog":
-                    procs = hog(a.hog, 60.0)
-                    time.sleep(0.5)
-                try:
-                    r = one_run(paper, kind, tmp, a.domain_id, **kw)
-                finally:
-                    for p in procs:
-                        p.kill()
-                        p.wait()
-            r = dict(r, setup=setup, controller=kind or "-")
-            rows.append(r)
-            print(f"{name:12s} delay {r.get('control_delay')}: {fmt(r)}", flush=True,
-                  file=sys.stderr if a.json else sys.stdout)
+        procs = []
+        if a.wait_load is not None:
+            t_end = time.monotonic() + a.wait_max
+            while os.getloadavg()[0] >= a.wait_load and time.monotonic() < t_end:
+                time.sleep(5)
+        if setup in ("floor", "floornorec"):
+            r = floor_run(a.floor_seconds, tmp, a.domain_id, recorder_fifo=int(kind or 0),
+                          record=setup == "floor")
+        elif setup in ("long", "longdirect", "marginlong"):
+            r = one_run(long_scenario(a.seconds_long, tmp), kind, tmp, a.domain_id,
+                        record_batch=setup != "longdirect",
+                        node_params=margin if setup == "marginlong" else None)
+        else:
+            kw = {}
+            if setup == "delay1":
+                kw["delay"] = 1
+            elif setup == "direct":
+                kw["record_batch"] = False
+            elif setup == "explicitc":
+                kw["node_params"] = {"controller": {"solver": "explicit_c"}}
+            elif setup == "nort":
+                kw["realtime"] = False
+            elif setup == "nolock":
+                kw["node_params"] = {r: {"lock_memory": False} for r in ("plant", "controller", "profile")}
+            elif setup == "noaff":
+                cpus = sorted(os.sched_getaffinity(0))
+                kw["node_params"] = {r: {"cpu_affinity": cpus} for r in ("plant", "controller")}
+            elif setup == "recfifo":
+                kw["recorder_priority"] = 40
+            elif setup == "timer":
+                kw["node_params"] = {"plant": {"wall_loop": "timer"}, "controller": {"trigger": "timer"}}
+            elif setup == "margin":
+                kw["node_params"] = margin
+            elif setup == "hog":
+                procs = hog(a.hog, 60.0)
+                time.sleep(0.5)
+            try:
+                r = one_run(paper, kind, tmp, a.domain_id, **kw)
+            finally:
+                for p in procs:
+                    p.kill()
+                    p.wait()
+        r = dict(r, setup=setup, controller=kind or "-")
+        rows.append(r)
+        print(f"{name:12s} delay {r.get('control_delay')}: {fmt(r)}", flush=True,
+              file=sys.stderr if a.json else sys.stdout)
     if a.json:
         json.dump({"rows": rows, "cpus": os.cpu_count(), "host_speed": speed}, sys.stdout)
         print()
