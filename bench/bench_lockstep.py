@@ -16,9 +16,11 @@ Set-ups, each for PI and MPC (DAQP):
 The figure is the plant's own count: steps done / wall time from sample 0 to the last sample
 (start-up and discovery excluded); the ping-pong's round trips per second. Real time is 4000
 steps/s (250 us per period). Each row gives its ratio to the EventsExecutor ping-pong measured in
-the same run.
+the same run. The whole benchmark (floor and loops alike) runs under the PM QoS CPU latency request
+that ``backlash run`` holds on the sim clock (``launch.CPU_LATENCY``: idle CPUs poll); ``--no-latency``
+runs it all without (``backlash run --no-realtime``).
 
-    .venv/bin/python bench/bench_lockstep.py [--steps N] [--repeat R] [--json] [--only one,proc,exe,pin,rec,recpin,recdirect]
+    .venv/bin/python bench/bench_lockstep.py [--steps N] [--repeat R] [--json] [--no-latency] [--only one,proc,exe,pin,rec,recpin,recdirect]
 """
 from __future__ import annotations
 
@@ -92,13 +94,13 @@ def one_process(path: Path, kind: str, domain: int) -> float:
 
 
 def processes(path: Path, kind: str, domain: int, record: bool, tmp: Path, pin: bool = False,
-              receive: str = "executor", record_batch: bool = True) -> float:
+              receive: str = "executor", record_batch: bool = True, realtime: bool = True) -> float:
     from backlash_tools.run import run
     from backlash_common.scenario import load_scenario
     out = tmp / f"bag_{kind}_{time.monotonic_ns()}"
     np_ = {r: {"receive": receive} for r in ("plant", "controller")}
     facts = run(load_scenario(path), kind, out, domain_id=domain, record=record, pin_cpus=pin, node_params=np_,
-                record_batch=record_batch)
+                record_batch=record_batch, realtime=realtime)
     import shutil
     shutil.rmtree(out, ignore_errors=True)
     return facts["stats"]["plant"]["steps_per_second"]
@@ -139,7 +141,16 @@ def main(argv=None) -> int:
                     "(floor: the floor only; it is measured in every run)")
     ap.add_argument("--controllers", default="pi,mpc")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--no-latency", action="store_true", help="no PM QoS CPU latency request (idle CPUs may halt)")
     a = ap.parse_args(argv)
+    from backlash_common.realtime import CpuLatencyRequest
+    from backlash_tools.launch import CPU_LATENCY
+    latency = None
+    if not a.no_latency:
+        try:
+            latency = CpuLatencyRequest(CPU_LATENCY)    # held until this process exits
+        except OSError as exc:
+            print(f"bench_lockstep: no CPU latency request ({exc.strerror}); measuring without", file=sys.stderr)
     tmp = Path(scratch("bench-lockstep-"))
     path = scenario_file(a.steps, tmp)
     setups = [("one-process", "one"), ("processes", "proc"), ("processes, receive waitset", "exe"),
@@ -174,7 +185,7 @@ def main(argv=None) -> int:
                     vals.append(processes(path, kind, a.domain_id, key in ("rec", "recpin", "recdirect"), tmp,
                                           pin=key in ("pin", "recpin"),
                                           receive="waitset" if key == "exe" else "executor",
-                                          record_batch=key != "recdirect"))
+                                          record_batch=key != "recdirect", realtime=not a.no_latency))
             rows.append({"controller": kind, "setup": label, "steps": a.steps, "runs": vals,
                          "median": statistics.median(vals), "min": min(vals), "max": max(vals),
                          "vs_floor": statistics.median(vals) / floor["executor"],
@@ -192,11 +203,12 @@ def main(argv=None) -> int:
     steal.stop()
     if a.json:
         json.dump({"rows": rows, "loadavg": load, "cpus": os.cpu_count(), "floor": floor, "steal": steal.share,
-                   "host_speed": speed}, sys.stdout)
+                   "host_speed": speed, "cpu_dma_latency": latency.us if latency else None}, sys.stdout)
         print()
     else:
         print(f"load average {load}, {os.cpu_count()} CPUs, host CPU steal {100 * (steal.share or 0):.1f} %, "
-              f"host speed {speed['python_us']:.0f} / {speed['numpy_us']:.0f} us (bench/hostspeed.py); "
+              f"host speed {speed['python_us']:.0f} / {speed['numpy_us']:.0f} us (bench/hostspeed.py), "
+              f"CPU latency request {'none' if latency is None else f'{latency.us} us'}; "
               "goals: >= 0.9x the ping-pong without the recorder, >= 0.75x with it")
     return 0
 

@@ -22,6 +22,8 @@ Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog)
                               before record_batch: a second reliable reader on each)
     nort-pi                   --no-realtime (no SCHED_FIFO, no pinning, no mlockall)
     nolock-pi, noaff-pi       real time without lock_memory / without CPU pinning
+    nolatency-pi, -mpc        real time without the plant's PM QoS CPU latency request
+                              (cpu_dma_latency:=-1: idle CPUs may halt)
     recfifo-pi                the recorder at SCHED_FIFO 40 (below the loop, above everything else)
     margin-pi, margin-mpc     paper-* with the plant's wake_margin (--wake-margin, default 40 us:
                               sleep to 40 us before each deadline, busy-wait the rest)
@@ -63,7 +65,7 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_RUNS = "paper-pi,paper-mpc,delay1-pi,delay1-mpc,nort-pi,nolock-pi,noaff-pi,recfifo-pi,timer-pi,floor"
+DEFAULT_RUNS = "paper-pi,paper-mpc,delay1-pi,delay1-mpc,nort-pi,nolock-pi,noaff-pi,nolatency-pi,recfifo-pi,timer-pi,floor"
 
 _HOG = """
 import os, sys, time
@@ -269,6 +271,8 @@ def main(argv=None) -> int:
                 kw["realtime"] = False
             elif setup == "nolock":
                 kw["node_params"] = {r: {"lock_memory": False} for r in ("plant", "controller", "profile")}
+            elif setup == "nolatency":
+                kw["node_params"] = {"plant": {"cpu_dma_latency": -1}}
             elif setup == "noaff":
                 cpus = sorted(os.sched_getaffinity(0))
                 kw["node_params"] = {r: {"cpu_affinity": cpus} for r in ("plant", "controller")}

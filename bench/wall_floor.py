@@ -40,6 +40,7 @@ def main(argv=None) -> int:
     from backlash_common.realtime import apply_realtime, sleep_until
     from backlash_common.stats import Samples, StealMeter
     from backlash_common.take import BareSubscription, Waiter
+    from backlash_tools.launch import CPU_LATENCY
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=a.domain)
     node = rclpy.create_node(f"floor_{a.role}", context=ctx)
@@ -50,7 +51,7 @@ def main(argv=None) -> int:
         pub = node.create_publisher(JointState, R.JOINT_STATES, T.qos(R.JOINT_STATES))
         sub = BareSubscription(node, JointState, R.MOTOR_TORQUE_COMMAND, T.qos(R.MOTOR_TORQUE_COMMAND))
         tmpl = CdrTemplate(T.joint_states(0, [0.0] * 5, 0.0, 0.0), [("position", 0), ("velocity", 0)])
-        rt = {} if a.no_realtime else apply_realtime(60, cpus[:1], True, print)
+        rt = {} if a.no_realtime else apply_realtime(60, cpus[:1], True, print, cpu_dma_latency=CPU_LATENCY)
         t_end = time.monotonic() + 20
         while (pub.get_subscription_count() < 2 or sub.get_publisher_count() < 1) and time.monotonic() < t_end:
             time.sleep(0.01)

@@ -226,6 +226,57 @@ def test_realtime_refused_warns_once_and_goes_on(monkeypatch):
         {"thread_priority": 0, "cpu_affinity": None, "lock_memory": False}
 
 
+def test_cpu_dma_latency_is_held_while_the_process_runs_and_refused_in_one_warning(tmp_path):
+    """The PM QoS request: one s32 of microseconds written to the file, the file kept open (the
+    kernel drops the request when it is closed); a second apply_realtime replaces it; a path the
+    OS refuses is one warning and None. A regular file stands in for /dev/cpu_dma_latency."""
+    import struct
+
+    import backlash_common.realtime as R
+    dev = tmp_path / "cpu_dma_latency"
+    dev.write_bytes(b"")
+    warnings = []
+    got = R.apply_realtime(0, None, False, warnings.append, cpu_dma_latency=0, latency_path=str(dev))
+    first = R._latency_request
+    assert got["cpu_dma_latency"] == 0 and warnings == [] and first.held
+    assert dev.read_bytes() == struct.pack("=i", 0)
+    assert os.readlink(f"/proc/self/fd/{first._fd}") == str(dev)          # held open
+    got = R.apply_realtime(0, None, False, warnings.append, cpu_dma_latency=20, latency_path=str(dev))
+    assert got["cpu_dma_latency"] == 20 and not first.held and R._latency_request.held
+    assert dev.read_bytes()[-4:] == struct.pack("=i", 20)
+    got = R.apply_realtime(0, None, False, warnings.append, cpu_dma_latency=0,
+                           latency_path=str(tmp_path / "none" / "cpu_dma_latency"))
+    assert got["cpu_dma_latency"] is None and R._latency_request is None
+    assert len(warnings) == 1 and warnings[0].startswith("cpu_dma_latency 0: ") and "refused by the OS" in warnings[0]
+    # -1 (the node default): no request, nothing reported
+    assert "cpu_dma_latency" not in R.apply_realtime(0, None, False, warnings.append)
+    assert len(warnings) == 1
+
+
+def test_a_sim_run_holds_a_cpu_latency_request_over_the_run_unless_not_realtime(tmp_path, monkeypatch):
+    """backlash run on the sim clock: run() holds launch.CPU_LATENCY while the nodes run and
+    releases it at the end; realtime=False (--no-realtime): none. A regular file stands in for
+    /dev/cpu_dma_latency."""
+    import backlash_common.realtime as R
+    from backlash_tools.launch import CPU_LATENCY, run
+
+    from support import write_scenario
+    made = []
+    dev = tmp_path / "cpu_dma_latency"
+    dev.write_bytes(b"")
+
+    class Recorded(R.CpuLatencyRequest):
+        def __init__(self, us, path=None):
+            super().__init__(us, str(dev))
+            made.append(self)
+    monkeypatch.setattr(R, "CpuLatencyRequest", Recorded)
+    sc = load_scenario(str(write_scenario(tmp_path / "short.yaml", duration=0.01)))
+    facts = run(sc, "pi", tmp_path / "bag", record=False, timeout=120)
+    assert facts["cpu_dma_latency"] == CPU_LATENCY and len(made) == 1 and not made[0].held
+    facts = run(sc, "pi", tmp_path / "bag2", record=False, realtime=False, timeout=120)
+    assert facts["cpu_dma_latency"] is None and len(made) == 1
+
+
 def test_wait_until_sleeps_to_the_margin_then_spins_to_the_deadline(monkeypatch):
     """wait_until(t, margin): one sleep to t - margin, then the clock is polled until t; a wake-up
     past t returns at once; a sleep a signal ended early (before t - margin) returns without
@@ -254,7 +305,8 @@ def test_wait_until_sleeps_to_the_margin_then_spins_to_the_deadline(monkeypatch)
 
 def test_realtime_parameters_of_the_wall_run():
     from backlash_tools.launch import realtime_params
-    assert realtime_params("plant", [0, 1]) == {"thread_priority": 60, "lock_memory": True, "cpu_affinity": [0]}
+    assert realtime_params("plant", [0, 1]) == {"thread_priority": 60, "lock_memory": True, "cpu_affinity": [0],
+                                                "cpu_dma_latency": 0}
     assert realtime_params("controller", [0, 1]) == {"thread_priority": 55, "lock_memory": True,
                                                      "cpu_affinity": [1]}
     assert realtime_params("profile", [0, 1]) == {"thread_priority": 50, "lock_memory": True}

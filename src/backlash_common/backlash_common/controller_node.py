@@ -33,7 +33,7 @@ its profile inputs, without an executor; ``controller_state`` goes out every ``s
 samples and whenever the mode or the fallback flag changes, so that one message per period is
 published. ``trigger`` timer: the node's own 4 kHz wall timer computes from the latest sample
 (a tick with no new sample holds the output, counted as stale). Real-time scheduling:
-``thread_priority``, ``cpu_affinity``, ``lock_memory`` (wall clock, own process).
+``thread_priority``, ``cpu_affinity``, ``lock_memory``, ``cpu_dma_latency`` (wall clock, own process).
 
 Computational delay N (``control_delay``): the command of sample k acts over [t_{k+N},
 t_{k+N+1}) at the plant; the MPC predicts the state N samples ahead (mpc_node
@@ -603,7 +603,8 @@ class ControllerNode(Refusals, ManagedNode):
         if not self.sim:
             def warn(text):
                 self.get_logger().warning(text)
-            self.rt = apply_realtime(p["thread_priority"], p["cpu_affinity"], p["lock_memory"], warn)
+            self.rt = apply_realtime(p["thread_priority"], p["cpu_affinity"], p["lock_memory"], warn,
+                                     cpu_dma_latency=p["cpu_dma_latency"])
         if not self.sample_loop:
             return False
         from .take import Waiter

@@ -86,6 +86,11 @@ CPU_AFFINITY = P("cpu_affinity", None, "wall clock: CPUs the node's threads may 
                  kind="integer[]", ge=0, le=1023)
 LOCK_MEMORY = P("lock_memory", True, "wall clock: lock the process's memory in RAM (mlockall, no page "
                 "faults in the loop; ros2_control's name). Refused by the OS: one warning, unlocked")
+CPU_DMA_LATENCY = P("cpu_dma_latency", -1, "wall clock: hold a PM QoS CPU latency request of this many "
+                    "us (/dev/cpu_dma_latency, as cyclictest does) while the process runs: no CPU enters an "
+                    "idle state that takes longer to wake from (0 = idle CPUs poll; the request covers every "
+                    "CPU of the machine); -1 = none. Refused by the OS (no privilege): one warning, none",
+                    unit="us", ge=-1, le=10_000_000)
 
 RECORD_BATCH = P("record_batch", 0.0, "hand every message the node publishes on the per-sample topics "
                  "(topics.BATCHED) also to the recorder in backlash_msgs/RecordBatch messages on record_batch, "
@@ -102,9 +107,9 @@ RECEIVE = P("receive", "executor", "how the node, run as its own process, receiv
 #: name -> the one specification of each shared parameter
 SHARED = {s.name: s for s in (AUTOSTART, CLOCK, SCENARIO, PERIOD, STEPS, INITIAL_TORQUE, WAIT_FOR_PROFILE, MAX_TORQUE,
                               MAX_LOAD_TORQUE, DIAGNOSTICS_PERIOD, ACK_TIMEOUT, ACK_EVERY, CONTROL_DELAY,
-                              RECEIVE, RECORD_BATCH, THREAD_PRIORITY, CPU_AFFINITY, LOCK_MEMORY)}
+                              RECEIVE, RECORD_BATCH, THREAD_PRIORITY, CPU_AFFINITY, LOCK_MEMORY, CPU_DMA_LATENCY)}
 #: the real-time scheduling parameters, in the order the nodes declare them
-REALTIME = (THREAD_PRIORITY, CPU_AFFINITY, LOCK_MEMORY)
+REALTIME = (THREAD_PRIORITY, CPU_AFFINITY, LOCK_MEMORY, CPU_DMA_LATENCY)
 
 
 def effective_delay(value: int, scenario, clock: str) -> int:

@@ -3,8 +3,9 @@
 :func:`apply_realtime` gives SCHED_FIFO (``thread_priority``) and the affinity
 (``cpu_affinity``) to the calling thread, the node's loop, as ros2_control's controller_manager
 does to its update thread (the middleware's threads keep normal scheduling: see there why), and
-locks the process's memory (``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE)``). Where the OS refuses (no privilege,
-a CPU this process may not use) it warns once and goes on, as ros2_control's
+locks the process's memory (``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE)``) and holds a
+PM QoS CPU latency request (``cpu_dma_latency``: :class:`CpuLatencyRequest`). Where the OS refuses
+(no privilege, a CPU this process may not use) it warns once and goes on, as ros2_control's
 ``controller_manager`` does. :func:`sleep_until` sleeps to an absolute CLOCK_MONOTONIC time
 (``clock_nanosleep(TIMER_ABSTIME)``): a loop on absolute deadlines never accumulates drift;
 :func:`wait_until` the same with an optional busy-waited margin before the deadline.
@@ -16,6 +17,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
+import struct
 import threading
 import time
 
@@ -78,10 +80,49 @@ def _threads() -> list[int]:
         return []
 
 
-def apply_realtime(priority: int, cpus, lock_memory: bool, warn=None) -> dict:
+#: the kernel's PM QoS CPU latency interface
+CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
+
+
+class CpuLatencyRequest:
+    """A PM QoS CPU latency request of ``us`` microseconds (``/dev/cpu_dma_latency``): while it is
+    held no CPU of the machine enters an idle state whose wake-up takes longer (0: idle CPUs poll
+    instead of halting, as cyclictest asks). Measured on this VM (cpuidle driver haltpoll): a
+    4 kHz clock_nanosleep loop's lateness p99 55-73 -> 28-36 us; the whole wall loop's tick
+    jitter p99 42-79 -> 24-37 us and its CPU per period 20-30 % lower (docs/BENCHMARKS.md). The
+    kernel drops the request when the file is closed: :meth:`release`, or the process's exit
+    (also a crash). Raises OSError where the OS refuses (the file is root's)."""
+
+    def __init__(self, us: int, path: str = CPU_DMA_LATENCY):
+        fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
+        try:
+            os.write(fd, struct.pack("=i", int(us)))      # the kernel reads one s32
+        except OSError:
+            os.close(fd)
+            raise
+        self.us = int(us)
+        self._fd = fd
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+#: this process's request (one suffices: it covers every CPU); replaced by a later apply_realtime
+_latency_request: CpuLatencyRequest | None = None
+
+
+def apply_realtime(priority: int, cpus, lock_memory: bool, warn=None, cpu_dma_latency: int = -1,
+                   latency_path: str = CPU_DMA_LATENCY) -> dict:
     """Apply the real-time settings, as ros2_control's controller_manager does, to the calling
     thread (the node's loop); returns what was applied:
-    ``{"thread_priority": p or 0, "cpu_affinity": [cpus] or None, "lock_memory": bool}``.
+    ``{"thread_priority": p or 0, "cpu_affinity": [cpus] or None, "lock_memory": bool}``, and with
+    ``cpu_dma_latency`` >= 0 ``"cpu_dma_latency"``: the request held (us) or None (refused).
 
     Only the loop thread gets SCHED_FIFO (with SCHED_RESET_ON_FORK, so that threads it creates
     later do not inherit it) and the affinity; the middleware's threads keep normal scheduling.
@@ -89,8 +130,10 @@ def apply_realtime(priority: int, cpus, lock_memory: bool, warn=None) -> dict:
     asynchronous writer thread once spun at 92 % of the CPU while every other thread of the
     process at its priority starved (FIFO does not time-slice), and the loop blocked on a mutex:
     a livelock. ``priority`` 0 leaves normal scheduling; ``cpus`` None or empty leaves the
-    affinity; ``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE)`` for the process. Every
-    refusal is reported once through ``warn(text)`` and the node goes on without it."""
+    affinity; ``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE)`` for the process;
+    ``cpu_dma_latency`` >= 0: the process holds a :class:`CpuLatencyRequest` (-1: none; a previous
+    request of this process is released first). Every refusal is reported once through
+    ``warn(text)`` and the node goes on without it."""
     warn = warn or (lambda text: None)
     out = {"thread_priority": 0, "cpu_affinity": None, "lock_memory": False}
     if cpus:
@@ -138,6 +181,18 @@ def apply_realtime(priority: int, cpus, lock_memory: bool, warn=None) -> dict:
             warn(f"lock_memory: mlockall refused by the OS ({os.strerror(err)}); memory not locked")
         else:
             out["lock_memory"] = True
+    if cpu_dma_latency >= 0:
+        global _latency_request
+        if _latency_request is not None:
+            _latency_request.release()
+            _latency_request = None
+        try:
+            _latency_request = CpuLatencyRequest(cpu_dma_latency, latency_path)
+            out["cpu_dma_latency"] = cpu_dma_latency
+        except OSError as exc:
+            warn(f"cpu_dma_latency {cpu_dma_latency}: {latency_path} refused by the OS ({exc.strerror}); "
+                 "CPUs keep their idle states")
+            out["cpu_dma_latency"] = None
     return out
 
 

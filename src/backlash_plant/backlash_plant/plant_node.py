@@ -31,7 +31,7 @@ steps to x_{k+1}. Zero torque only once the held command has outlived its interv
 command timeouts: it detects a controller that stopped, not a late sample). Ticks that came late
 are caught up (every sample is published; at most ``max_catchup`` per tick). gear_state goes out
 every ``gear_state_every`` samples and on a mode change, so that one message is published per
-period. Real-time scheduling: ``thread_priority``, ``cpu_affinity``, ``lock_memory``.
+period. Real-time scheduling: ``thread_priority``, ``cpu_affinity``, ``lock_memory``, ``cpu_dma_latency``.
 Round-trip latency (sample published -> command for it received) is measured in both modes.
 """
 from __future__ import annotations
@@ -821,7 +821,8 @@ class PlantNode(Refusals, ManagedNode):
         def warn(text):
             warned.append(text)
             self.get_logger().warning(text)
-        self.rt = apply_realtime(p["thread_priority"], p["cpu_affinity"], p["lock_memory"], warn)
+        self.rt = apply_realtime(p["thread_priority"], p["cpu_affinity"], p["lock_memory"], warn,
+                                 cpu_dma_latency=p["cpu_dma_latency"])
         if not self.deadline_loop:
             return False
         # the executor (services; nothing of the loop's) only every 0.1 s: one spin_once(0) costs

@@ -13,7 +13,8 @@ host's CPU steal):
   than command_timeout);
 - ``tick_jitter_median`` / ``_p99`` / ``_max`` [s]: how late the plant's ticks (its sampling
   clock) started after their absolute deadlines (``plant_realtime`` ``wake_margin``: how long
-  before each deadline the plant stopped sleeping and busy-waited);
+  before each deadline the plant stopped sleeping and busy-waited; ``cpu_dma_latency``: the PM QoS
+  CPU latency request it held, us);
 - ``round_trip_median`` / ``_p99`` [s]: sample k published -> command of sample k received;
 - ``plant_cpu_per_period`` / ``controller_cpu_per_period`` [s] and their ``_share`` of the period
   (process CPU time, every thread of the node, per period); ``controller_skipped_samples``: samples
@@ -101,10 +102,13 @@ def format_lines(d: dict) -> list[str]:
         head += f"; deadlines met {met}/{d['deadlines']} ({_pct(d.get('deadline_met_share'))})"
     head += f"; zero-torque steps {d.get('zero_torque_steps', '-')}"
     lines.append(head)
-    wm = (d.get("plant_realtime") or {}).get("wake_margin")
+    prt = d.get("plant_realtime") or {}
+    wm, lat = prt.get("wake_margin"), prt.get("cpu_dma_latency")
+    notes = ([f"wake margin {_us(wm)}"] if _num(wm) and wm > 0 else []) + \
+        ([f"CPU latency request {lat} us"] if _num(lat) else [])
     lines.append(f"  plant tick jitter median {_us(d.get('tick_jitter_median'))}, p99 "
                  f"{_us(d.get('tick_jitter_p99'))}, max {_us(d.get('tick_jitter_max'))}"
-                 + (f" (wake margin {_us(wm)})" if _num(wm) and wm > 0 else "") + "; round trip median "
+                 + (f" ({', '.join(notes)})" if notes else "") + "; round trip median "
                  f"{_us(d.get('round_trip_median'))}, p99 {_us(d.get('round_trip_p99'))}; missed periods "
                  f"{d.get('missed_periods', '-')}, late commands {d.get('late_commands', '-')}")
     lines.append(f"  CPU per period: plant {_us(d.get('plant_cpu_per_period'))} "

@@ -21,8 +21,9 @@ commands nothing.
 Wall clock: the computational delay N (``control_delay``, at least 1) is given to plant and
 controller alike; the nodes run with real-time scheduling as ros2_control's controller_manager
 does (:data:`REALTIME`: SCHED_FIFO ordered plant > controller > profile, plant and controller each
-pinned to its own CPU when there are two, memory locked; the recorder at normal priority, it is
-buffered), unless ``realtime=False``.
+pinned to its own CPU when there are two, memory locked, the plant holding a PM QoS CPU latency
+request of :data:`CPU_LATENCY`; the recorder at normal priority, it is buffered), unless
+``realtime=False``.
 
 Namespace: every node is started with ``--ros-args -r __ns:=NS`` (its relative topic names then
 resolve under NS, the recorder records NS's topics); outside the root namespace the plant does
@@ -68,13 +69,21 @@ INPUT_SUBS = 2
 #: wall clock: SCHED_FIFO priorities (ros2_control's default 50 for the lowest), plant above
 #: controller above profile; the recorder stays at normal priority (it is buffered)
 REALTIME = {"plant": 60, "controller": 55, "profile": 50}
+#: the PM QoS CPU latency request [us] of a real-time run (the plant's on the wall clock, run()'s
+#: own on the sim clock): idle CPUs poll instead of halting, so a deadline's timer and a message's
+#: arrival wake their thread at once (docs/BENCHMARKS.md: on this VM the wall loop's jitter p99
+#: and round trip about halved, CPU per period 20-30 % lower; lockstep 1.3-1.7x the steps/s)
+CPU_LATENCY = 0
 
 
 def realtime_params(role: str, cpus=None) -> dict:
     """The real-time node parameters of ``role`` (plant, controller, profile) on the wall clock:
-    thread_priority, lock_memory, and for plant and controller their own CPU when this process may
-    use two or more (plant the first, controller the second)."""
+    thread_priority, lock_memory, for plant and controller their own CPU when this process may
+    use two or more (plant the first, controller the second), and for the plant cpu_dma_latency
+    CPU_LATENCY (its request covers every CPU)."""
     out = {"thread_priority": REALTIME[role], "lock_memory": True}
+    if role == "plant":
+        out["cpu_dma_latency"] = CPU_LATENCY
     if cpus is None:
         try:
             cpus = sorted(os.sched_getaffinity(0))
@@ -233,7 +242,9 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
     """Run ``scenario`` through the nodes in ``namespace``; returns a dict of run facts (steps,
     wall time, exit codes, the control delay, the host's CPU steal over the plant's run ...).
     ``control_delay``: as ``--control-delay`` (None: the scenario's; wall clock >= 1);
-    ``realtime`` (wall clock): the nodes' real-time parameters (:func:`realtime_params`);
+    ``realtime``: on the wall clock the nodes' real-time parameters (:func:`realtime_params`), on
+    the sim clock a PM QoS CPU latency request of :data:`CPU_LATENCY` held by this process over the
+    run (lockstep waits on every message; not root: none, silently);
     ``node_params``: {role: {parameter: value}} added last (benchmarks: ``wall_loop``,
     ``trigger`` ...; roles plant, controller, profile, recorder); ``recorder_priority``: SCHED_FIFO
     priority of the recorder on the wall clock with ``realtime`` (0: normal, the default);
@@ -274,6 +285,17 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
              "log_dir": str(log_dir), "control_delay": delay, "record_batch": recording(record, record_batch)[0]}
     from backlash_common.stats import StealMeter
     steal = StealMeter()
+    latency = None
+    if realtime and clock == "sim":
+        # idle CPUs poll over the run: a halted vCPU's wake-up goes through the hypervisor, and a
+        # lockstep step waits for two (measured: 1.3-1.7x the steps/s; on the wall clock the plant
+        # holds its own request, reported in its accounting)
+        from backlash_common.realtime import CpuLatencyRequest
+        try:
+            latency = CpuLatencyRequest(CPU_LATENCY)
+        except OSError:
+            pass
+    facts["cpu_dma_latency"] = latency.us if latency is not None else None
     ok = False
     interrupted = []
 
@@ -400,6 +422,8 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
         if tmp is not None and ok and rcs.get("recorder", 0) == 0:
             shutil.rmtree(tmp, ignore_errors=True)
             facts.pop("logs", None)
+        if latency is not None:
+            latency.release()
         signal.signal(signal.SIGTERM, old_term)
         signal.signal(signal.SIGINT, old_int)
     if facts.get("interrupted"):

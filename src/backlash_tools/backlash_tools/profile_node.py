@@ -21,7 +21,7 @@ schedules (long ramps) are published in a window of ``lookahead`` messages per t
 the plant's time, which the node follows on the sample stamps of ``joint_states`` (sim clock; on
 ``/clock`` until the first sample arrives, so no /clock is needed) or estimates from the first
 ``joint_states`` it sees and its wall clock (wall clock). On the wall clock, run as its own
-process, it applies ``thread_priority``, ``cpu_affinity`` and ``lock_memory``.
+process, it applies ``thread_priority``, ``cpu_affinity``, ``lock_memory`` and ``cpu_dma_latency``.
 
 A managed node (backlash_common.managed_node): configure reads the scenario and builds the
 schedules and the (lifecycle) publishers; activate starts publishing (once the subscribers are
@@ -263,7 +263,7 @@ class ProfileNode(ManagedNode):
         if self.cfg["clock"] == "wall":
             p = self.cfg
             self.rt = apply_realtime(p["thread_priority"], p["cpu_affinity"], p["lock_memory"],
-                                     self.get_logger().warning)
+                                     self.get_logger().warning, cpu_dma_latency=p["cpu_dma_latency"])
         return False
 
     def on_stop(self, reason: str = "") -> None:

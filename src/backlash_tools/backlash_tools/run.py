@@ -15,7 +15,8 @@ sample, the states and torques ``backlash sim --control-delay N`` computes. Wall
 plant's tick is the sampling clock (4 kHz, absolute deadlines), the controller computes as each
 sample arrives, and the command of sample k acts over [t_{k+N}, t_{k+N+1}) if it arrived in
 time (else the last one is held: a deadline miss); N >= 1 (default 2, measured: docs/BENCHMARKS.md),
-real-time scheduling as ros2_control does it (``--no-realtime``: none). The deadline accounting
+real-time scheduling as ros2_control does it (``--no-realtime``: none; on the sim clock it only
+drops the CPU latency request this process holds). The deadline accounting
 (misses, zero-torque steps, tick jitter, round trip, CPU per period, the host's CPU steal) is
 printed, and is in ``--json`` under ``real_time`` (``backlash_tools.deadlines``).
 
@@ -71,8 +72,10 @@ def parser() -> argparse.ArgumentParser:
                    help="pin the plant to CPU 0 and the controller to CPU 1 (about 10-15 %% more lockstep "
                         "steps/s on an otherwise idle 2-core machine; worse if those CPUs are busy)")
     p.add_argument("--no-realtime", action="store_true",
-                   help="wall clock: no SCHED_FIFO, CPU pinning or memory locking (default: plant, controller "
-                        "and profile at FIFO 60/55/50, plant and controller on CPUs of their own, memory locked)")
+                   help="wall clock: no SCHED_FIFO, CPU pinning, memory locking or CPU latency request (default: "
+                        "plant, controller and profile at FIFO 60/55/50, plant and controller on CPUs of their own, "
+                        "memory locked, the plant holding cpu_dma_latency 0); sim clock: no CPU latency request "
+                        "(default: held by this process over the run, when the OS allows)")
     p.add_argument("--wake-margin", type=float, default=None, metavar="S",
                    help="wall clock: the plant sleeps to S seconds before each tick's deadline and "
                         "busy-waits the rest (its node parameter wake_margin; e.g. 40e-6 trades CPU for "
