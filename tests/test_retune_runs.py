@@ -115,9 +115,10 @@ def _applied_sample(bag, name, period_ns):
 @pytest.fixture
 def long_scenario(tmp_path):
     # long enough for the client to find the node's parameter services and retune it midway:
-    # 12,000 samples (4000 took 0.6 s of lockstep on a fast host, and the run ended before the
-    # client had found the services)
-    return write_scenario(tmp_path / "long.yaml", duration=3.0,
+    # 40,000 samples (4000 took 0.6 s of lockstep on a fast host, and 12,000 1.2 s once the runs
+    # held the CPU latency request: both times the run ended before the client had found the
+    # services; at the fastest lockstep measured, 10,500 steps/s, this is about 4 s)
+    return write_scenario(tmp_path / "long.yaml", duration=10.0,
                           reference=[{"t": 0.0, "value": 20.0}, {"t": 0.4, "value": -20.0}],
                           load=[{"t": 0.0, "value": 0.0}, {"t": 0.7, "value": -2.0}])
 

@@ -26,7 +26,7 @@
   <arg name="namespace" default="/" description="every node under this namespace; the plant publishes /clock only in the root"/>
   <arg name="out" default="bag" description="the recorder's bag folder (new or empty)"/>
   <arg name="record" default="true" description="start the recorder"/>
-  <arg name="realtime" default="true" description="wall clock: SCHED_FIFO 60/55/50 for plant/controller/profile, plant and controller pinned, memory locked"/>
+  <arg name="realtime" default="true" description="wall clock: SCHED_FIFO 60/55/50 for plant/controller/profile, plant and controller pinned, memory locked, the plant holding a CPU latency request of 0 us (cpu_dma_latency)"/>
   <arg name="autostart" default="true" description="managed nodes configure and activate themselves; false: unconfigured, for a lifecycle manager"/>
 
   <let name="rt" value="$(eval '\'$(var clock)\' == \'wall\' and \'$(var realtime)\' == \'true\'')"/>
@@ -127,6 +127,7 @@
       <param name="thread_priority" value="60"/>
       <param name="lock_memory" value="true"/>
       <param name="cpu_affinity" value="[0]"/>
+      <param name="cpu_dma_latency" value="0"/>
       <param name="publish_clock" value="$(eval '\'$(var namespace)\' == \'/\'')"/>
     </node>
 
