@@ -265,7 +265,7 @@ def dask_engine(tasks, address: str, workers: int, n_todo: int | None = None, co
     """Runs on Dask (``dask_connect(address, workers)``, or ``conn`` from it, closed at the end).
     Several runs go in one Dask task when there are many per worker thread (``dask_chunk``: fewer
     scheduler round trips); at most 4 tasks per worker thread are in flight. ``stop`` (deferred)
-    is polled every 0.1 s while no result is ready."""
+    is polled every 5 ms while no result is ready."""
     import itertools
 
     from distributed import as_completed
@@ -293,7 +293,9 @@ def dask_engine(tasks, address: str, workers: int, n_todo: int | None = None, co
             if stop is not None:
                 stop.check()
                 if not ac.has_ready():
-                    time.sleep(STOP_POLL)       # not an Event: the signal handler takes no lock
+                    # a short sleep, not an Event (the signal handler takes no lock): a result
+                    # is taken within 5 ms (4 tasks per worker thread keep the workers busy meanwhile)
+                    time.sleep(0.005)
                     continue
             fut = next(ac)
             for batch in batches:
@@ -321,7 +323,8 @@ class Interrupted(Exception):
     """Ctrl-C or SIGTERM: the journal holds every run finished so far."""
 
 
-#: Seconds between two looks at a deferred stop request while an engine waits for results.
+#: Seconds between two looks at a deferred stop request while the pool engine waits for results
+#: (its wait returns at once when one is done).
 STOP_POLL = 0.1
 
 
