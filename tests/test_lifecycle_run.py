@@ -18,6 +18,7 @@ from lifecycle_msgs.srv import ChangeState, GetState
 from backlash_common.scenario import load_scenario
 from backlash_common.validation import ConfigError
 from backlash_tools.launch import run
+from backlash_tools.orchestration import RETRY
 
 from support import Harness, child_env, run_cli, stack_processes, start, stop, write_scenario
 
@@ -47,18 +48,41 @@ def test_node_process_driven_through_its_lifecycle_services(module):
                 return f.result()
 
             def state():
-                return call(get, GetState.Request()).current_state.label
+                # GetState is idempotent: asked again every RETRY s until one answer comes, as
+                # orchestration.Graph.get_states does (a response sent while the service's
+                # writer had not yet matched this client's reader is dropped: seen under load)
+                sent, t_end = [], time.monotonic() + 30
+                while time.monotonic() < t_end:
+                    sent.append(get.call_async(GetState.Request()))
+                    if h.spin_until(lambda: any(f.done() for f in sent), RETRY):
+                        return next(f for f in sent if f.done()).result().current_state.label
+                raise AssertionError(f"{name}: no answer from get_state in 30 s")
 
-            def go(tid):
-                return call(change, ChangeState.Request(transition=Transition(id=tid))).success
+            def go(tid, first, want):
+                # without an answer within RETRY s the state decides, as orchestration.Graph.transition
+                # does: the target state is a success, the start state a lost request (sent again)
+                req = ChangeState.Request(transition=Transition(id=tid))
+                t_end = time.monotonic() + 30
+                while time.monotonic() < t_end:
+                    f = change.call_async(req)
+                    if h.spin_until(f.done, RETRY):
+                        return f.result().success
+                    label = state()
+                    if label != first:
+                        return label == want
+                raise AssertionError(f"{name}: transition {tid} neither answered nor made in 30 s")
 
             assert state() == "unconfigured"
-            for tid, want in ((Transition.TRANSITION_CONFIGURE, "inactive"), (Transition.TRANSITION_ACTIVATE, "active"),
-                              (Transition.TRANSITION_DEACTIVATE, "inactive"), (Transition.TRANSITION_CLEANUP, "unconfigured"),
-                              (Transition.TRANSITION_CONFIGURE, "inactive"), (Transition.TRANSITION_ACTIVATE, "active")):
-                assert go(tid), want
+            for tid, first, want in ((Transition.TRANSITION_CONFIGURE, "unconfigured", "inactive"),
+                                     (Transition.TRANSITION_ACTIVATE, "inactive", "active"),
+                                     (Transition.TRANSITION_DEACTIVATE, "active", "inactive"),
+                                     (Transition.TRANSITION_CLEANUP, "inactive", "unconfigured"),
+                                     (Transition.TRANSITION_CONFIGURE, "unconfigured", "inactive"),
+                                     (Transition.TRANSITION_ACTIVATE, "inactive", "active")):
+                assert go(tid, first, want), want
                 assert state() == want
-            assert go(Transition.TRANSITION_ACTIVE_SHUTDOWN)
+            # the change_state service has answered by now (its endpoints are matched)
+            assert call(change, ChangeState.Request(transition=Transition(id=Transition.TRANSITION_ACTIVE_SHUTDOWN))).success
         out, err = stop(proc, timeout=15)       # finalized: the process ends by itself
         assert proc.returncode == 0, err
         for word in ("autostart false", "configured", "active", "inactive", "cleaned up"):
