@@ -43,9 +43,9 @@ REPO = Path(__file__).resolve().parents[1]
 PATTERNS = "1/20,1/10,1/5,2/40,2/20,2/10,4/80,4/40,4/20,8/160,8/80,8/40"
 
 
-def run(sc, controller: str, delay: int, outage) -> tuple[np.ndarray, list, int, int]:
-    """(states (n+1, 5), gear events, initial gear mode, controller updates) of one run; the
-    controller computes nothing at the samples ``k`` with ``outage(k)``."""
+def run(sc, controller: str, delay: int, outage) -> tuple[np.ndarray, list, int]:
+    """(states (n+1, 5), gear events, initial gear mode) of one run; the controller computes
+    nothing at the samples ``k`` with ``outage(k)``."""
     n, period, period_ns = sc.n_steps, sc.period, sc.period_ns
     x0, u_init = sc.initial_state()
     plant = BacklashPlant(sc.plant, x0)
@@ -55,16 +55,15 @@ def run(sc, controller: str, delay: int, outage) -> tuple[np.ndarray, list, int,
     w_ref, T_l = sc.reference_samples().tolist(), sc.load_torque_samples().tolist()
     X = np.empty((n + 1, 5))
     X[0] = plant.state
-    mode0, updates = plant.mode_code, 0
+    mode0 = plant.mode_code
     for k in range(n):
         if not outage(k):
             x = X[k]
             u = ctrl.update(k * period, period, x[0], x[1], x[2] - x[3], w_ref[k], T_l[k])
             sched.offer(k * period_ns, u, k * period_ns)
-            updates += 1
         u_k, _kind = sched.torque(k)
         plant.step(u_k, T_l[k], period, X[k + 1])
-    return X, list(plant.events), mode0, updates
+    return X, list(plant.events), mode0
 
 
 def claims(events, mode0) -> tuple[int, float]:
@@ -105,7 +104,7 @@ def main(argv=None) -> int:
         patterns.append((m, per))
     rows = []
     for controller in controllers:
-        X, ev, mode0, _ = run(sc, controller, a.delay, lambda k: False)
+        X, ev, mode0 = run(sc, controller, a.delay, lambda k: False)
         ref = simulate(sc, controller, control_delay=a.delay)
         if not np.array_equal(X, ref.x):
             print(f"bench_outage: the harness differs from simulate() without outages ({controller})",
@@ -118,7 +117,7 @@ def main(argv=None) -> int:
             phases = sorted({round(i * per / a.phases) for i in range(a.phases)})
             rbs, sps = [], []
             for ph in phases:
-                X, ev, mode0, _ = run(sc, controller, a.delay, lambda k, ph=ph: (k - ph) % per < m and k >= ph)
+                X, ev, mode0 = run(sc, controller, a.delay, lambda k, ph=ph: (k - ph) % per < m and k >= ph)
                 rb, sp = claims(ev, mode0)
                 rbs.append(rb)
                 sps.append(sp)
