@@ -15,7 +15,7 @@ Before the table the harness checks itself: with no outage it equals ``backlash 
 --control-delay N`` (``simulate``) to the last bit of every state.
 
     .venv/bin/python bench/bench_outage.py [--scenario F] [--controller mpc,pi] [--delay N]
-        [--patterns 1/20,2/20,...] [--phases K] [--json]
+        [--config C] [--patterns 1/20,2/20,...] [--phases K] [--json]
 """
 from __future__ import annotations
 
@@ -43,13 +43,13 @@ REPO = Path(__file__).resolve().parents[1]
 PATTERNS = "1/20,1/10,1/5,2/40,2/20,2/10,4/80,4/40,4/20,8/160,8/80,8/40"
 
 
-def run(sc, controller: str, delay: int, outage) -> tuple[np.ndarray, list, int]:
+def run(sc, controller: str, delay: int, outage, config=None) -> tuple[np.ndarray, list, int]:
     """(states (n+1, 5), gear events, initial gear mode) of one run; the controller computes
     nothing at the samples ``k`` with ``outage(k)``."""
     n, period, period_ns = sc.n_steps, sc.period, sc.period_ns
     x0, u_init = sc.initial_state()
     plant = BacklashPlant(sc.plant, x0)
-    ctrl = make_controller(sc, controller, control_delay=delay)
+    ctrl = make_controller(sc, controller, config, control_delay=delay)
     ctrl.reset(u_init)
     sched = CommandSchedule(delay, period_ns, int(round(COMMAND_TIMEOUT * 1e9)), u_init=u_init)
     w_ref, T_l = sc.reference_samples().tolist(), sc.load_torque_samples().tolist()
@@ -77,6 +77,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default=str(REPO / "scenarios" / "paper_fig3.yaml"))
     ap.add_argument("--controller", default="mpc,pi")
     ap.add_argument("--delay", type=int, default=2, help="control delay N (the wall clock's default)")
+    ap.add_argument("--config", default=None, help="the controller's configuration (backlash sim --config)")
     ap.add_argument("--patterns", default=PATTERNS, help="M/P,...: M samples of every P without a controller")
     ap.add_argument("--phases", type=int, default=10, help="phases per pattern, spread over P")
     ap.add_argument("--json", action="store_true")
@@ -104,8 +105,8 @@ def main(argv=None) -> int:
         patterns.append((m, per))
     rows = []
     for controller in controllers:
-        X, ev, mode0 = run(sc, controller, a.delay, lambda k: False)
-        ref = simulate(sc, controller, control_delay=a.delay)
+        X, ev, mode0 = run(sc, controller, a.delay, lambda k: False, a.config)
+        ref = simulate(sc, controller, a.config, control_delay=a.delay)
         if not np.array_equal(X, ref.x):
             print(f"bench_outage: the harness differs from simulate() without outages ({controller})",
                   file=sys.stderr)
@@ -117,7 +118,7 @@ def main(argv=None) -> int:
             phases = sorted({round(i * per / a.phases) for i in range(a.phases)})
             rbs, sps = [], []
             for ph in phases:
-                X, ev, mode0 = run(sc, controller, a.delay, lambda k, ph=ph: (k - ph) % per < m and k >= ph)
+                X, ev, mode0 = run(sc, controller, a.delay, lambda k, ph=ph: (k - ph) % per < m and k >= ph, a.config)
                 rb, sp = claims(ev, mode0)
                 rbs.append(rb)
                 sps.append(sp)
