@@ -11,16 +11,15 @@ import time
 import uuid
 
 import pytest
-import rclpy
 from lifecycle_msgs.msg import Transition
-from lifecycle_msgs.srv import ChangeState, GetState
+from lifecycle_msgs.srv import ChangeState
 
 from backlash_common.scenario import load_scenario
 from backlash_common.validation import ConfigError
 from backlash_tools.launch import run
-from backlash_tools.orchestration import RETRY
+from backlash_tools.orchestration import TRANSITIONS, Graph
 
-from support import Harness, child_env, run_cli, stack_processes, start, stop, write_scenario
+from support import child_env, domain_id, run_cli, stack_processes, start, stop, write_scenario
 
 pytestmark = pytest.mark.ros
 
@@ -35,54 +34,30 @@ def test_node_process_driven_through_its_lifecycle_services(module):
     proc = start([sys.executable, "-m", module, "--ros-args", "-p", "autostart:=false", "-r", f"__node:={node}"],
                  env=child_env(BACKLASH_TEST_MARKER=marker))
     name = f"/{node}"
+
+    class Alive:                            # what Graph asks of an orchestra
+        @staticmethod
+        def check_alive():
+            assert proc.poll() is None, "the node process exited"
     try:
-        with Harness() as h:
-            cli = h.client("lc_driver")
-            change = cli.create_client(ChangeState, f"{name}/change_state")
-            get = cli.create_client(GetState, f"{name}/get_state")
-            assert h.spin_until(lambda: change.service_is_ready() and get.service_is_ready(), 30)
-
-            def call(client, req):
-                f = client.call_async(req)
-                assert h.spin_until(f.done, 30)
-                return f.result()
-
-            def state():
-                # GetState is idempotent: asked again every RETRY s until one answer comes, as
-                # orchestration.Graph.get_states does (a response sent while the service's
-                # writer had not yet matched this client's reader is dropped: seen under load)
-                sent, t_end = [], time.monotonic() + 30
-                while time.monotonic() < t_end:
-                    sent.append(get.call_async(GetState.Request()))
-                    if h.spin_until(lambda: any(f.done() for f in sent), RETRY):
-                        return next(f for f in sent if f.done()).result().current_state.label
-                raise AssertionError(f"{name}: no answer from get_state in 30 s")
-
-            def go(tid, first, want):
-                # without an answer within RETRY s the state decides, as orchestration.Graph.transition
-                # does: the target state is a success, the start state a lost request (sent again)
-                req = ChangeState.Request(transition=Transition(id=tid))
-                t_end = time.monotonic() + 30
-                while time.monotonic() < t_end:
-                    f = change.call_async(req)
-                    if h.spin_until(f.done, RETRY):
-                        return f.result().success
-                    label = state()
-                    if label != first:
-                        return label == want
-                raise AssertionError(f"{name}: transition {tid} neither answered nor made in 30 s")
-
-            assert state() == "unconfigured"
-            for tid, first, want in ((Transition.TRANSITION_CONFIGURE, "unconfigured", "inactive"),
-                                     (Transition.TRANSITION_ACTIVATE, "inactive", "active"),
-                                     (Transition.TRANSITION_DEACTIVATE, "active", "inactive"),
-                                     (Transition.TRANSITION_CLEANUP, "inactive", "unconfigured"),
-                                     (Transition.TRANSITION_CONFIGURE, "unconfigured", "inactive"),
-                                     (Transition.TRANSITION_ACTIVATE, "inactive", "active")):
-                assert go(tid, first, want), want
-                assert state() == want
-            # the change_state service has answered by now (its endpoints are matched)
-            assert call(change, ChangeState.Request(transition=Transition(id=Transition.TRANSITION_ACTIVE_SHUTDOWN))).success
+        # the lifecycle services driven as backlash run drives them (orchestration.Graph: a request
+        # or answer lost while the service's endpoints were still matching is asked again)
+        g = Graph(domain_id())
+        try:
+            n, deadline = {"n": name}, time.monotonic() + 120
+            assert g.get_states(n, Alive, deadline) == {"n": "unconfigured"}
+            for transition in ("configure", "activate", "deactivate", "cleanup", "configure", "activate"):
+                assert g.transition(n, transition, Alive, deadline) == {"n": True}, transition
+                assert g.get_states(n, Alive, deadline) == {"n": TRANSITIONS[transition][1]}, transition
+            # shutdown (not one of Graph's transitions); change_state has answered by now
+            change = g._client(ChangeState, f"{name}/change_state")
+            f = change.call_async(ChangeState.Request(transition=Transition(id=Transition.TRANSITION_ACTIVE_SHUTDOWN)))
+            t_end = time.monotonic() + 30
+            while not f.done() and time.monotonic() < t_end:
+                g.executor.spin_once(timeout_sec=0.02)
+            assert f.done() and f.result().success
+        finally:
+            g.close()
         out, err = stop(proc, timeout=15)       # finalized: the process ends by itself
         assert proc.returncode == 0, err
         for word in ("autostart false", "configured", "active", "inactive", "cleaned up"):
