@@ -16,7 +16,12 @@ Set-ups, each for PI and MPC (DAQP):
 The figure is the plant's own count: steps done / wall time from sample 0 to the last sample
 (start-up and discovery excluded); the ping-pong's round trips per second. Real time is 4000
 steps/s (250 us per period). Each row gives its ratio to the EventsExecutor ping-pong measured in
-the same run. The whole benchmark (floor and loops alike) runs under the PM QoS CPU latency request
+the same run (of the medians, and the median of the ratios round by round: ``--repeat`` rounds, each
+runs the floor and every set-up once), and splits its wall time per step into the ping-pong's
+round trip, the two computations on the critical path (the plant's exact step, the control law:
+means the nodes measure) and the rest (everything else both nodes do per step), with the ratio a
+loop that added only the two computations would reach; CPU per step of plant and controller
+beside the ping-pong's CPU per round trip of ping and pong. The whole benchmark (floor and loops alike) runs under the PM QoS CPU latency request
 that ``backlash run`` holds on the sim clock (``launch.CPU_LATENCY``: idle CPUs poll); ``--no-latency``
 runs it all without (``backlash run --no-realtime``).
 
@@ -53,7 +58,16 @@ def scenario_file(steps: int, tmp: Path) -> Path:
     return p
 
 
-def one_process(path: Path, kind: str, domain: int) -> float:
+def figures(plant: dict, controller: dict) -> dict:
+    """What a row reports of one run: steps/s, and per step (s) the plant's exact step
+    (``step_time_mean``), the control law (``compute_time_mean``) and each node's CPU (one-process:
+    both are the one process's)."""
+    return {"steps_per_second": plant["steps_per_second"], "plant_step": plant["step_time_mean"],
+            "control_law": controller["compute_time_mean"], "plant_cpu": plant.get("cpu_per_step"),
+            "controller_cpu": controller.get("cpu_per_sample")}
+
+
+def one_process(path: Path, kind: str, domain: int) -> dict:
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.parameter import Parameter
@@ -81,7 +95,7 @@ def one_process(path: Path, kind: str, domain: int) -> float:
         t_end = time.monotonic() + 120
         while not plant.done and time.monotonic() < t_end:
             ex.spin_once(timeout_sec=0.05)
-        st = plant.stats()
+        st = figures(plant.stats(), nodes[1].stats())
     finally:
         for n in nodes:
             ex.remove_node(n)
@@ -90,11 +104,11 @@ def one_process(path: Path, kind: str, domain: int) -> float:
         rclpy.try_shutdown(context=ctx)
     if not plant.done:
         raise RuntimeError(f"one-process run stalled at sample {plant.k}")
-    return st["steps_per_second"]
+    return st
 
 
 def processes(path: Path, kind: str, domain: int, record: bool, tmp: Path, pin: bool = False,
-              receive: str = "executor", record_batch: bool = True, realtime: bool = True) -> float:
+              receive: str = "executor", record_batch: bool = True, realtime: bool = True) -> dict:
     from backlash_tools.run import run
     from backlash_common.scenario import load_scenario
     out = tmp / f"bag_{kind}_{time.monotonic_ns()}"
@@ -103,11 +117,11 @@ def processes(path: Path, kind: str, domain: int, record: bool, tmp: Path, pin: 
                 record_batch=record_batch, realtime=realtime)
     import shutil
     shutil.rmtree(out, ignore_errors=True)
-    return facts["stats"]["plant"]["steps_per_second"]
+    return figures(facts["stats"]["plant"], facts["stats"][kind])
 
 
-def pingpong(steps: int, domain: int, mode: str, tmp: Path) -> float:
-    """Round trips per second of bench/pingpong.py (two processes)."""
+def pingpong(steps: int, domain: int, mode: str, tmp: Path) -> dict:
+    """bench/pingpong.py (two processes): round trips per second, CPU per round trip of ping and pong."""
     import subprocess
     from backlash_tools.orchestration import node_env, use_fastdds_profile
     env, _ = node_env(domain)
@@ -115,8 +129,9 @@ def pingpong(steps: int, domain: int, mode: str, tmp: Path) -> float:
     script = str(REPO / "bench" / "pingpong.py")
     out = tmp / f"pp_{time.monotonic_ns()}.json"
     args = ["--steps", str(steps), "--domain", str(domain), "--mode", mode]
-    pong = subprocess.Popen([sys.executable, script, "pong"] + args, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    out_pong = out.with_suffix(".pong.json")
+    pong = subprocess.Popen([sys.executable, script, "pong", "--out", str(out_pong)] + args, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         subprocess.run([sys.executable, script, "ping", "--out", str(out)] + args, env=env, timeout=180,
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)
@@ -129,7 +144,30 @@ def pingpong(steps: int, domain: int, mode: str, tmp: Path) -> float:
     res = json.loads(out.read_text())
     if "round_trips_per_s" not in res:
         raise SystemExit(f"bench_lockstep: the ping-pong did not finish its {steps} round trips in 120 s")
-    return res["round_trips_per_s"]
+    pong_cpu = json.loads(out_pong.read_text())["cpu_per_round_trip"] if out_pong.exists() else None
+    return {"steps_per_second": res["round_trips_per_s"], "ping_cpu": res["cpu_per_round_trip"], "pong_cpu": pong_cpu}
+
+
+def _median(runs: list, key: str):
+    v = [r[key] for r in runs if r.get(key) is not None]
+    return statistics.median(v) if v else None
+
+
+def _us(x) -> str:
+    return "-" if x is None else f"{x * 1e6:.1f}"
+
+
+def breakdown(rate: float, floor_rate: float, runs: list) -> dict:
+    """A loop's wall time per step [s] against the ping-pong's round trip: ``step`` = ``floor_step`` +
+    ``plant_step`` + ``control_law`` (both on the critical path: the plant cannot step before the
+    command, the controller not compute before the sample) + ``rest`` (everything else both nodes
+    do); ``ceiling``: the ratio to the floor of a loop that added only the two computations."""
+    out = {k: _median(runs, k) for k in ("plant_step", "control_law", "plant_cpu", "controller_cpu")}
+    step, floor_step = 1.0 / rate, 1.0 / floor_rate
+    computed = out["plant_step"] + out["control_law"]
+    out.update(step=step, floor_step=floor_step, rest=step - floor_step - computed,
+               ceiling=floor_step / (floor_step + computed))
+    return out
 
 
 def main(argv=None) -> int:
@@ -163,39 +201,51 @@ def main(argv=None) -> int:
     speed = calibrate()
     steal = StealMeter()
     steal.start()
-    if True:                      # the floor, always: every row's ratio is to this run's floor
-        for mode in ("executor", "waitset"):
-            vals = [pingpong(a.steps, a.domain_id, mode, tmp) for _ in range(a.repeat)]
-            floor[mode] = statistics.median(vals)
-            rows.append({"controller": "-", "setup": f"floor: ping-pong, {mode}", "steps": a.steps, "runs": vals,
-                         "median": floor[mode], "min": min(vals), "max": max(vals)})
+    # rounds: every set-up once per round, the floor first (set-ups alternate, as bench_wall
+    # --repeat: this machine's speed drifts between minutes more than set-ups differ)
+    todo = [("-", mode, f"floor: ping-pong, {mode}") for mode in ("executor", "waitset")]
+    todo += [(kind, key, label) for kind in a.controllers.split(",") for label, key in setups
+             if not a.only or key in a.only.split(",")]
+    runs = {t: [] for t in todo}
+    for _ in range(a.repeat):
+        for t in todo:
+            kind, key, _label = t
+            if kind == "-":
+                runs[t].append(pingpong(a.steps, a.domain_id, key, tmp))
+            elif key == "one":
+                runs[t].append(one_process(path, kind, a.domain_id))
+            else:
+                runs[t].append(processes(path, kind, a.domain_id, key in ("rec", "recpin", "recdirect"), tmp,
+                                         pin=key in ("pin", "recpin"), receive="waitset" if key == "exe" else "executor",
+                                         record_batch=key != "recdirect", realtime=not a.no_latency))
+    for t in todo:
+        kind, key, label = t
+        vals = [r["steps_per_second"] for r in runs[t]]
+        row = {"controller": kind, "setup": label, "steps": a.steps, "runs": vals,
+               "median": statistics.median(vals), "min": min(vals), "max": max(vals)}
+        rows.append(row)
+        if kind == "-":
+            floor[key] = row["median"]
+            row.update(ping_cpu=_median(runs[t], "ping_cpu"), pong_cpu=_median(runs[t], "pong_cpu"))
             if not a.json:
-                r = rows[-1]
-                print(f"floor ping-pong {mode:8s}      round trips/s median {r['median']:7.0f}  (min {r['min']:.0f}, "
-                      f"max {r['max']:.0f})", flush=True)
-    for kind in a.controllers.split(","):
-        for label, key in setups:
-            if a.only and key not in a.only.split(","):
-                continue
-            vals = []
-            for _ in range(a.repeat):
-                if key == "one":
-                    vals.append(one_process(path, kind, a.domain_id))
-                else:
-                    vals.append(processes(path, kind, a.domain_id, key in ("rec", "recpin", "recdirect"), tmp,
-                                          pin=key in ("pin", "recpin"),
-                                          receive="waitset" if key == "exe" else "executor",
-                                          record_batch=key != "recdirect", realtime=not a.no_latency))
-            rows.append({"controller": kind, "setup": label, "steps": a.steps, "runs": vals,
-                         "median": statistics.median(vals), "min": min(vals), "max": max(vals),
-                         "vs_floor": statistics.median(vals) / floor["executor"],
-                         "vs_waitset_floor": statistics.median(vals) / floor["waitset"]})
-            if not a.json:
-                r = rows[-1]
-                print(f"{kind:4s} {label:29s} steps/s median {r['median']:7.0f}  (min {r['min']:.0f}, "
-                      f"max {r['max']:.0f}, {a.repeat} runs of {a.steps} steps)  "
-                      f"{r['median'] / 4000:.2f}x real time, {r['vs_floor']:.2f}x the ping-pong "
-                      f"({r['vs_waitset_floor']:.2f}x the wait-set one)", flush=True)
+                print(f"floor ping-pong {key:8s}      round trips/s median {row['median']:7.0f}  (min {row['min']:.0f}, "
+                      f"max {row['max']:.0f}); CPU per round trip ping {_us(row['ping_cpu'])} / pong "
+                      f"{_us(row['pong_cpu'])} us", flush=True)
+            continue
+        pp = [r["steps_per_second"] for r in runs[todo[0]]]
+        row.update(vs_floor=row["median"] / floor["executor"], vs_waitset_floor=row["median"] / floor["waitset"],
+                   vs_floor_paired=statistics.median(v / f for v, f in zip(vals, pp)),
+                   **breakdown(row["median"], floor["executor"], runs[t]))
+        if not a.json:
+            r = row
+            print(f"{kind:4s} {label:29s} steps/s median {r['median']:7.0f}  (min {r['min']:.0f}, "
+                  f"max {r['max']:.0f}, {a.repeat} runs of {a.steps} steps)  "
+                  f"{r['median'] / 4000:.2f}x real time, {r['vs_floor']:.2f}x the ping-pong "
+                  f"({r['vs_waitset_floor']:.2f}x the wait-set one; round by round {r['vs_floor_paired']:.2f}x)")
+            print(f"     per step {_us(r['step'])} us = the ping-pong's {_us(r['floor_step'])} + plant step "
+                  f"{_us(r['plant_step'])} + control law {_us(r['control_law'])} + the rest {_us(r['rest'])} "
+                  f"(nothing but the two: {r['ceiling']:.2f}x); CPU per step plant {_us(r['plant_cpu'])} / "
+                  f"controller {_us(r['controller_cpu'])} us", flush=True)
     try:
         load = os.getloadavg()
     except OSError:

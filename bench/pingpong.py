@@ -7,6 +7,9 @@
 on an rcl wait set taking the message itself (``receive:=waitset`` of the nodes).
 
     python bench/pingpong.py ping|pong --steps N --domain D --mode executor|waitset [--out JSON]
+
+``--out``: the ping writes round trips per second and its CPU per round trip, the pong its CPU per
+round trip (process time, every thread: the middleware's too).
 """
 from __future__ import annotations
 
@@ -53,8 +56,11 @@ def main(argv=None) -> int:
         s = stamp(raw)
         if a.role == "pong":
             pub.publish(tmpl.pack(s, 1.0))
+            if s == pns:
+                state["cpu0"] = time.process_time()
             state["k"] += 1
             if s >= a.steps * pns:       # the last sample (resends of sample 0 are answered too)
+                state["cpu1"] = time.process_time()
                 state["done"] = True
             return
         if s != state["k"] * pns:
@@ -119,6 +125,10 @@ def main(argv=None) -> int:
         # (the ping then waited out its 120 s: 3 of about 25 runs on 2026-12-24)
         state["done"] = False
         spin(1.0)
+        if a.out and state["cpu1"] is not None and state["cpu0"] is not None:
+            with open(a.out, "w") as f:     # CPU from the answer to sample 1 to the last one
+                json.dump({"mode": a.mode, "steps": a.steps,
+                           "cpu_per_round_trip": (state["cpu1"] - state["cpu0"]) / (a.steps - 1)}, f)
     if sub is not None:
         sub.destroy()
     node.destroy_node()

@@ -257,3 +257,29 @@ def test_sample_0_waits_for_the_readers_of_the_commands(harness):
     waits = node.n["start_waits"]
     state(1)
     assert h.spin_until(lambda: len(got.msgs[N.MOTOR_TORQUE_COMMAND]) == 2, 5) and node.n["start_waits"] == waits
+
+
+def test_the_sim_clock_summary_follows_simulated_time(harness):
+    """On the sim clock the /diagnostics summary comes every diagnostics_period of simulated time
+    (the sample stamps): none while no sample comes however long that takes, then one per period
+    of samples, stamped with the sample that completed it."""
+    h = harness
+    c = Client(h)
+    node = h.add(PINode(context=h.ctx, parameter_overrides=params(p=1.0, i=0.0, diagnostics_period=0.001)))
+    _ready(h, c, node)
+    name = f"{node.get_name()}: pi controller"
+
+    def summaries():
+        return [s.sec * 1_000_000_000 + s.nanosec for s in
+                (m.header.stamp for _, m in c.rec.msgs[T.DIAGNOSTICS] if any(st.name == name for st in m.status))]
+    c.state(0)
+    assert h.spin_until(lambda: len(c.commands()) == 1, 5)
+    before = summaries()
+    h.spin_for(0.3)                       # wall time passes, simulated time does not
+    assert summaries() == before
+    for k in range(1, 13):
+        c.state(k)
+        assert h.spin_until(lambda: len(c.commands()) == k + 1, 5)
+    assert h.spin_until(lambda: len(summaries()) >= len(before) + 3, 5)
+    h.spin_for(0.1)
+    assert summaries()[len(before):] == [4 * PNS, 8 * PNS, 12 * PNS]
