@@ -11,7 +11,8 @@ Set-ups, each for PI and MPC (DAQP):
   (``recpin``), and with the recorder on readers of its own (``recdirect``: a second reader on each
   per-sample topic);
 * the floor, in the same run (``bench/pingpong.py``): a bare two-process rclpy ping-pong, one
-  JointState each way, on an EventsExecutor (``executor``) and on a wait set (``waitset``).
+  JointState each way, on an EventsExecutor (``executor``) and on a wait set (``waitset``); with
+  ``pin`` or ``recpin`` also on the EventsExecutor pinned as they are (ping CPU 0, pong CPU 1).
 
 The figure is the plant's own count: steps done / wall time from sample 0 to the last sample
 (start-up and discovery excluded); the ping-pong's round trips per second. Real time is 4000
@@ -25,7 +26,8 @@ beside the ping-pong's CPU per round trip of ping and pong. The whole benchmark 
 that ``backlash run`` holds on the sim clock (``launch.CPU_LATENCY``: idle CPUs poll); ``--no-latency``
 runs it all without (``backlash run --no-realtime``).
 
-    .venv/bin/python bench/bench_lockstep.py [--steps N] [--repeat R] [--json] [--no-latency] [--only one,proc,exe,pin,rec,recpin,recdirect]
+    .venv/bin/python bench/bench_lockstep.py [--steps N] [--repeat R] [--json] [--no-latency] [--fifo PRIO]
+        [--only one,proc,exe,pin,rec,recpin,recdirect]
 """
 from __future__ import annotations
 
@@ -120,8 +122,9 @@ def processes(path: Path, kind: str, domain: int, record: bool, tmp: Path, pin: 
     return figures(facts["stats"]["plant"], facts["stats"][kind])
 
 
-def pingpong(steps: int, domain: int, mode: str, tmp: Path) -> dict:
-    """bench/pingpong.py (two processes): round trips per second, CPU per round trip of ping and pong."""
+def pingpong(steps: int, domain: int, mode: str, tmp: Path, pin: bool = False) -> dict:
+    """bench/pingpong.py (two processes): round trips per second, CPU per round trip of ping and pong;
+    ``pin``: ping on CPU 0 and pong on CPU 1, as ``--pin-cpus`` pins plant and controller."""
     import subprocess
     from backlash_tools.orchestration import node_env, use_fastdds_profile
     env, _ = node_env(domain)
@@ -130,11 +133,13 @@ def pingpong(steps: int, domain: int, mode: str, tmp: Path) -> dict:
     out = tmp / f"pp_{time.monotonic_ns()}.json"
     args = ["--steps", str(steps), "--domain", str(domain), "--mode", mode]
     out_pong = out.with_suffix(".pong.json")
+    def on(cpu):
+        return (lambda: os.sched_setaffinity(0, {cpu})) if pin else None
     pong = subprocess.Popen([sys.executable, script, "pong", "--out", str(out_pong)] + args, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=on(1))
     try:
         subprocess.run([sys.executable, script, "ping", "--out", str(out)] + args, env=env, timeout=180,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True, preexec_fn=on(0))
     finally:
         try:                           # the pong ends itself after the last answer
             pong.wait(timeout=5)
@@ -180,7 +185,15 @@ def main(argv=None) -> int:
     ap.add_argument("--controllers", default="pi,mpc")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--no-latency", action="store_true", help="no PM QoS CPU latency request (idle CPUs may halt)")
+    ap.add_argument("--fifo", type=int, default=0, metavar="PRIO",
+                    help="run the whole benchmark under SCHED_FIFO PRIO (every process inherits it: floor, "
+                         "nodes, recorder; as `chrt -f PRIO`); 0: normal scheduling (default)")
     a = ap.parse_args(argv)
+    if a.fifo:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(a.fifo))
+        except (OSError, ValueError) as exc:
+            raise SystemExit(f"bench_lockstep: --fifo {a.fifo}: {exc}") from None
     from backlash_common.realtime import CpuLatencyRequest
     from backlash_tools.launch import CPU_LATENCY
     latency = None
@@ -204,6 +217,9 @@ def main(argv=None) -> int:
     # rounds: every set-up once per round, the floor first (set-ups alternate, as bench_wall
     # --repeat: this machine's speed drifts between minutes more than set-ups differ)
     todo = [("-", mode, f"floor: ping-pong, {mode}") for mode in ("executor", "waitset")]
+    pinned = [k for k in ("pin", "recpin") if not a.only or k in a.only.split(",")]
+    if pinned and 0 in os.sched_getaffinity(0) and 1 in os.sched_getaffinity(0):
+        todo.append(("-", "pinned", "floor: ping-pong, executor, pinned CPUs"))
     todo += [(kind, key, label) for kind in a.controllers.split(",") for label, key in setups
              if not a.only or key in a.only.split(",")]
     runs = {t: [] for t in todo}
@@ -211,7 +227,8 @@ def main(argv=None) -> int:
         for t in todo:
             kind, key, _label = t
             if kind == "-":
-                runs[t].append(pingpong(a.steps, a.domain_id, key, tmp))
+                runs[t].append(pingpong(a.steps, a.domain_id, "executor" if key == "pinned" else key, tmp,
+                                        pin=key == "pinned"))
             elif key == "one":
                 runs[t].append(one_process(path, kind, a.domain_id))
             else:
@@ -236,12 +253,15 @@ def main(argv=None) -> int:
         row.update(vs_floor=row["median"] / floor["executor"], vs_waitset_floor=row["median"] / floor["waitset"],
                    vs_floor_paired=statistics.median(v / f for v, f in zip(vals, pp)),
                    **breakdown(row["median"], floor["executor"], runs[t]))
+        if key in ("pin", "recpin") and "pinned" in floor:
+            row["vs_pinned_floor"] = row["median"] / floor["pinned"]
         if not a.json:
             r = row
             print(f"{kind:4s} {label:29s} steps/s median {r['median']:7.0f}  (min {r['min']:.0f}, "
                   f"max {r['max']:.0f}, {a.repeat} runs of {a.steps} steps)  "
                   f"{r['median'] / 4000:.2f}x real time, {r['vs_floor']:.2f}x the ping-pong "
-                  f"({r['vs_waitset_floor']:.2f}x the wait-set one; round by round {r['vs_floor_paired']:.2f}x)")
+                  f"({r['vs_waitset_floor']:.2f}x the wait-set one; round by round {r['vs_floor_paired']:.2f}x"
+                  + (f"; {r['vs_pinned_floor']:.2f}x the pinned one" if "vs_pinned_floor" in r else "") + ")")
             print(f"     per step {_us(r['step'])} us = the ping-pong's {_us(r['floor_step'])} + plant step "
                   f"{_us(r['plant_step'])} + control law {_us(r['control_law'])} + the rest {_us(r['rest'])} "
                   f"(nothing but the two: {r['ceiling']:.2f}x); CPU per step plant {_us(r['plant_cpu'])} / "
@@ -253,12 +273,13 @@ def main(argv=None) -> int:
     steal.stop()
     if a.json:
         json.dump({"rows": rows, "loadavg": load, "cpus": os.cpu_count(), "floor": floor, "steal": steal.share,
-                   "host_speed": speed, "cpu_dma_latency": latency.us if latency else None}, sys.stdout)
+                   "host_speed": speed, "cpu_dma_latency": latency.us if latency else None, "fifo": a.fifo}, sys.stdout)
         print()
     else:
         print(f"load average {load}, {os.cpu_count()} CPUs, host CPU steal {100 * (steal.share or 0):.1f} %, "
               f"host speed {speed['python_us']:.0f} / {speed['numpy_us']:.0f} us (bench/hostspeed.py), "
-              f"CPU latency request {'none' if latency is None else f'{latency.us} us'}; "
+              f"CPU latency request {'none' if latency is None else f'{latency.us} us'}, "
+              f"{f'SCHED_FIFO {a.fifo}' if a.fifo else 'normal scheduling'}; "
               "goals: >= 0.9x the ping-pong without the recorder, >= 0.75x with it")
     return 0
 
