@@ -69,8 +69,9 @@ def parser() -> argparse.ArgumentParser:
                         "plant publishes no /clock then (several stacks can share a domain)")
     p.add_argument("--logs", default=None, help="keep the nodes' stdout/stderr in this folder (new or empty)")
     p.add_argument("--pin-cpus", action="store_true",
-                   help="pin the plant to CPU 0 and the controller to CPU 1 (about 10-15 %% more lockstep "
-                        "steps/s on an otherwise idle 2-core machine; worse if those CPUs are busy)")
+                   help="pin the plant to CPU 0 and the controller to CPU 1 (lockstep: 7-60 %% more steps/s "
+                        "measured on an otherwise idle 2-core machine, docs/BENCHMARKS.md; worse if those CPUs "
+                        "are busy)")
     p.add_argument("--no-realtime", action="store_true",
                    help="wall clock: no SCHED_FIFO, CPU pinning, memory locking or CPU latency request (default: "
                         "plant, controller and profile at FIFO 60/55/50, plant and controller on CPUs of their own, "
