@@ -137,13 +137,15 @@ class Child:
         except (AttributeError, OSError):
             return False
 
-    def pin(self, cpu: int) -> None:
-        """Pin the process to ``cpu`` if this process may run there (else leave it)."""
+    def pin(self, cpu: int):
+        """Pin the process to ``cpu`` if this process may run there (else leave it); the CPUs it
+        may run on afterwards, as the OS says (None: unknown, e.g. it has exited)."""
         try:
             if cpu in os.sched_getaffinity(0):
                 os.sched_setaffinity(self.proc.pid, {cpu})
+            return sorted(os.sched_getaffinity(self.proc.pid))
         except (AttributeError, OSError):
-            pass
+            return None
 
     def stats(self):
         """The node's final ``stats {json}`` log line (plant and controllers), or None."""
