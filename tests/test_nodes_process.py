@@ -79,9 +79,15 @@ def test_nodes_as_processes_match_offline_sim(tmp_path):
 
 
 def test_sigint_stops_a_waiting_node_promptly(tmp_path):
+    """A plant that is up and waiting for its controller (its configuration logged) stops at once
+    on SIGINT, with its summary (waited for by its log, not a fixed time: on a slow host the
+    imports alone took more than 1.5 s)."""
     log = open(tmp_path / "node.log", "wb")
     p = _start("plant_node", log=log)
-    time.sleep(1.5)
+    t_end = time.monotonic() + 60
+    while "clock=" not in (tmp_path / "node.log").read_text() and p.poll() is None and time.monotonic() < t_end:
+        time.sleep(0.05)
+    assert "clock=" in (tmp_path / "node.log").read_text(), (tmp_path / "node.log").read_text()[-2000:]
     t0 = time.monotonic()
     (rc,) = _stop([p])
     assert rc == 0 and time.monotonic() - t0 < 5.0

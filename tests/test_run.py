@@ -21,7 +21,8 @@ pytestmark = pytest.mark.ros
 
 #: metrics that depend on wall time or on how the run was made, not on the trajectory
 WALL_KEYS = {"real_time_factor", "wall_time", "bag", "total_wall_time", "steps_per_second", "clock",
-             "samples", "steps", "plant", "controller", "label", "namespace", "control_delay", "real_time"}
+             "samples", "steps", "plant", "controller", "label", "namespace", "control_delay", "real_time",
+             "pinned_cpus"}
 
 
 def same_metrics(a, b):

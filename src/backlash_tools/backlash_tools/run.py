@@ -171,6 +171,7 @@ def _report(args, scenario, facts, read_trace) -> int:
     metrics["real_time_factor"] = scenario.duration / run_wall if run_wall else None
     metrics["steps_per_second"] = plant.get("steps_per_second")
     metrics["total_wall_time"] = facts.get("total_wall_time")
+    metrics["pinned_cpus"] = facts.get("pinned_cpus")     # {plant: [cpu], controller: [cpu]} or None
     keep = ("watchdog_trips", "zero_torque_steps", "late_commands", "missed_periods", "dropped_periods",
             "rejected_commands", "latency_median", "latency_p99", "tick_missed_share", "tick_late_share",
             "deadlines", "deadline_misses", "held_steps", "cpu_per_period", "commander_refusals",
