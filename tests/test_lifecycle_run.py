@@ -101,3 +101,49 @@ def test_run_ends_with_the_reason_of_a_node_that_fails_to_configure(tmp_path):
     assert time.monotonic() - t0 < 120
     assert not out.exists()              # nothing ran: the recorder's empty bag is removed
     assert not stack_processes(marker)
+
+
+def test_a_lifecycle_service_that_stays_unmatched_gets_a_new_client(monkeypatch):
+    """Graph makes a lifecycle service's client anew once it has stayed unmatched for REMATCH s
+    (here shortened), and the new client is the one asked: the service, served only after the
+    first client was made, answers through it."""
+    import threading
+
+    import rclpy
+    from lifecycle_msgs.msg import State
+    from lifecycle_msgs.srv import GetState
+
+    import backlash_tools.orchestration as O
+    monkeypatch.setattr(O, "REMATCH", 0.3)
+    name = f"/rematch_{uuid.uuid4().hex[:8]}"
+
+    class Alive:
+        @staticmethod
+        def check_alive():
+            pass
+    g = Graph(domain_id())
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id())
+    server = rclpy.create_node(name[1:], context=ctx)
+    stop_spin = threading.Event()
+    try:
+        first = g._client(GetState, f"{name}/get_state")
+
+        def serve():
+            time.sleep(1.0)                   # the service appears after the first client gave up
+            server.create_service(GetState, f"{name}/get_state",
+                                  lambda req, resp: setattr(resp, "current_state", State(label="unconfigured")) or resp)
+            ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+            ex.add_node(server)
+            while not stop_spin.is_set():
+                ex.spin_once(timeout_sec=0.05)
+        t = threading.Thread(target=serve, daemon=True)
+        t.start()
+        assert g.get_states({"n": name}, Alive, time.monotonic() + 60) == {"n": "unconfigured"}
+        assert g.rematches >= 1 and g._client(GetState, f"{name}/get_state") is not first
+    finally:
+        stop_spin.set()
+        t.join(timeout=5)
+        g.close()
+        server.destroy_node()
+        rclpy.try_shutdown(context=ctx)

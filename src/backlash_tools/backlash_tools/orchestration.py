@@ -244,6 +244,9 @@ class Orchestra:
 # ------------------------------------------------------------------------- graph
 #: s to wait for a lifecycle service's answer before asking again (or asking the node's state)
 RETRY = 2.0
+#: s a lifecycle service may stay unmatched before its client is made anew (matching takes well
+#: under a second here, also under load)
+REMATCH = 10.0
 #: transition -> (the state it starts from, the state it ends in)
 TRANSITIONS = {"configure": ("unconfigured", "inactive"), "activate": ("inactive", "active"),
                "deactivate": ("active", "inactive"), "cleanup": ("inactive", "unconfigured")}
@@ -266,6 +269,7 @@ class Graph:
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
         self._clients = {}
+        self.rematches = 0              # clients made anew by _ready
 
     def _client(self, srv_type, name: str):
         key = (srv_type.__name__, name)
@@ -274,11 +278,23 @@ class Graph:
         return self._clients[key]
 
     def _ready(self, clients: dict, nodes: dict, service: str, orchestra, deadline: float) -> None:
-        for k, c in clients.items():
-            while not c.service_is_ready():
+        """Wait until every client of ``clients`` has matched its service; a client that has not
+        within :data:`REMATCH` s is replaced in ``clients`` by a new one (new endpoints, announced
+        afresh: once here a service stayed unmatched for the whole 120 s of a run's deadline)."""
+        for k in list(clients):
+            since = time.monotonic()
+            while not clients[k].service_is_ready():
                 orchestra.check_alive()
-                if time.monotonic() > deadline:
+                now = time.monotonic()
+                if now > deadline:
                     raise RunError(f"timed out waiting for the lifecycle service {nodes[k]}/{service}")
+                if now - since > REMATCH:
+                    old = clients[k]
+                    key = next(key for key, c in self._clients.items() if c is old)
+                    self.node.destroy_client(old)
+                    clients[k] = self._clients[key] = self.node.create_client(old.srv_type, old.srv_name)
+                    self.rematches += 1
+                    since = now
                 self.executor.spin_once(timeout_sec=0.02)
 
     def get_states(self, nodes: dict, orchestra, deadline: float) -> dict:
