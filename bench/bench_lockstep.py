@@ -8,7 +8,7 @@ Set-ups, each for PI and MPC (DAQP):
   with ``receive`` waitset (each node's loop waits on an rcl wait set and takes its messages
   itself), with plant and controller pinned to CPUs 0 and 1 (``pin``: ``--pin-cpus``), with the
   recorder (``rec``: the per-sample topics in the nodes' batches, record_batch), the same pinned
-  (``recpin`` = ``backlash run``, which pins on the sim clock by default), and with the recorder on
+  (``recpin`` = ``backlash run --pin-cpus``), and with the recorder on
   readers of its own (``recdirect``: a second reader on each per-sample topic);
 * the floor, in the same run (``bench/pingpong.py``): a bare two-process rclpy ping-pong, one
   JointState each way, on an EventsExecutor (``executor``) and on a wait set (``waitset``); with

@@ -277,10 +277,9 @@ def test_a_sim_run_holds_a_cpu_latency_request_over_the_run_unless_not_realtime(
     assert facts["cpu_dma_latency"] is None and len(made) == 1
 
 
-def test_a_sim_run_pins_plant_and_controller_unless_not_realtime(tmp_path):
-    """backlash run on the sim clock pins plant and controller to the first two CPUs this process
-    may use, as --pin-cpus (the OS reads each affinity back); realtime=False (--no-realtime),
-    pin_cpus=False, or a process on one CPU: not pinned."""
+def test_pin_cpus_pins_plant_and_controller_to_the_first_two_cpus(tmp_path):
+    """backlash run --pin-cpus pins plant and controller to the first two CPUs this process may
+    use (the OS reads each affinity back); by default, or on one CPU: not pinned."""
     import os
 
     from backlash_tools.launch import run
@@ -288,16 +287,15 @@ def test_a_sim_run_pins_plant_and_controller_unless_not_realtime(tmp_path):
     from support import write_scenario
     cpus = sorted(os.sched_getaffinity(0))
     sc = load_scenario(str(write_scenario(tmp_path / "short.yaml", duration=0.01)))
-    facts = run(sc, "pi", tmp_path / "bag", record=False, timeout=120)
+    facts = run(sc, "pi", tmp_path / "bag", record=False, pin_cpus=True, timeout=120)
     if len(cpus) >= 2:
         assert facts["pinned_cpus"] == {"plant": [cpus[0]], "controller": [cpus[1]]}
     else:
         assert "pinned_cpus" not in facts
-    assert "pinned_cpus" not in run(sc, "pi", tmp_path / "bag2", record=False, realtime=False, timeout=120)
-    assert "pinned_cpus" not in run(sc, "pi", tmp_path / "bag3", record=False, pin_cpus=False, timeout=120)
+    assert "pinned_cpus" not in run(sc, "pi", tmp_path / "bag2", record=False, timeout=120)
     os.sched_setaffinity(0, cpus[:1])
     try:
-        assert "pinned_cpus" not in run(sc, "pi", tmp_path / "bag4", record=False, timeout=120)
+        assert "pinned_cpus" not in run(sc, "pi", tmp_path / "bag4", record=False, pin_cpus=True, timeout=120)
     finally:
         os.sched_setaffinity(0, cpus)
 

@@ -237,20 +237,19 @@ def check_choices(controller: str, config, solver) -> None:
 
 
 def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim", timeout=None,
-        domain_id=None, logs=None, record=True, progress=None, pin_cpus=None, namespace="/",
+        domain_id=None, logs=None, record=True, progress=None, pin_cpus=False, namespace="/",
         control_delay=None, realtime=True, node_params=None, recorder_priority=0, record_batch=True) -> dict:
     """Run ``scenario`` through the nodes in ``namespace``; returns a dict of run facts (steps,
     wall time, exit codes, the control delay, the host's CPU steal over the plant's run ...).
     ``control_delay``: as ``--control-delay`` (None: the scenario's; wall clock >= 1);
     ``realtime``: on the wall clock the nodes' real-time parameters (:func:`realtime_params`), on
     the sim clock a PM QoS CPU latency request of :data:`CPU_LATENCY` held by this process over the
-    run (lockstep waits on every message; not root: none, silently) and ``pin_cpus``;
+    run (lockstep waits on every message; not root: none, silently);
     ``node_params``: {role: {parameter: value}} added last (benchmarks: ``wall_loop``,
     ``trigger`` ...; roles plant, controller, profile, recorder); ``recorder_priority``: SCHED_FIFO
     priority of the recorder on the wall clock with ``realtime`` (0: normal, the default);
     ``pin_cpus``: plant and controller each on one of this process's first two CPUs
-    (``facts["pinned_cpus"]``: the CPUs each was left on); None (default): on the sim clock with
-    ``realtime``; False: never;
+    (``facts["pinned_cpus"]``: the CPUs each was left on);
     ``record_batch``: as :func:`plan`. RunError if the run failed;
     KeyboardInterrupt on SIGINT/SIGTERM (every node stopped, the bag closed)."""
     check_choices(controller, config, solver)
@@ -328,9 +327,9 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
         ctrl_child = start("controller")
         plant = start("plant")
         start("profile")
-        if pin_cpus or (pin_cpus is None and realtime and sim):
-            # sim clock: plant and controller on CPUs of their own (lockstep 1.2-1.6x the steps/s
-            # with the recorder, docs/BENCHMARKS.md; the wall clock pins through cpu_affinity)
+        if pin_cpus:
+            # plant and controller on CPUs of their own (lockstep 1.2-1.6x the steps/s with the
+            # recorder, docs/BENCHMARKS.md; the wall clock pins through cpu_affinity)
             cpus = sorted(os.sched_getaffinity(0))
             if len(cpus) >= 2:
                 facts["pinned_cpus"] = {"plant": plant.pin(cpus[0]), "controller": ctrl_child.pin(cpus[1])}

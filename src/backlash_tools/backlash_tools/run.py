@@ -70,14 +70,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--logs", default=None, help="keep the nodes' stdout/stderr in this folder (new or empty)")
     p.add_argument("--pin-cpus", action="store_true",
                    help="pin the plant to the first CPU this process may use and the controller to the second "
-                        "(the sim clock's default unless --no-realtime: lockstep 1.2-1.6x the steps/s with the "
-                        "recorder, docs/BENCHMARKS.md; the wall clock pins through the nodes' cpu_affinity)")
+                        "(lockstep 1.2-1.6x the steps/s with the recorder on an otherwise idle 2-core machine, "
+                        "docs/BENCHMARKS.md; worse if those CPUs are busy; the wall clock pins through the nodes' "
+                        "cpu_affinity)")
     p.add_argument("--no-realtime", action="store_true",
                    help="wall clock: no SCHED_FIFO, CPU pinning, memory locking or CPU latency request (default: "
                         "plant, controller and profile at FIFO 60/55/50, plant and controller on CPUs of their own, "
                         "memory locked, the plant holding cpu_dma_latency 0); sim clock: no CPU latency request "
-                        "and no pinning (default: the request held by this process over the run, when the OS "
-                        "allows; plant and controller pinned as --pin-cpus)")
+                        "(default: held by this process over the run, when the OS allows)")
     p.add_argument("--wake-margin", type=float, default=None, metavar="S",
                    help="wall clock: the plant sleeps to S seconds before each tick's deadline and "
                         "busy-waits the rest (its node parameter wake_margin; e.g. 40e-6 trades CPU for "
@@ -130,7 +130,7 @@ def main(argv=None) -> int:
     try:
         facts = run(scenario, args.controller, args.out, config=args.config, solver=args.solver,
                     clock=args.clock, timeout=args.timeout, domain_id=args.domain_id, logs=logs,
-                    record=not args.no_record, progress=progress, pin_cpus=True if args.pin_cpus else None,
+                    record=not args.no_record, progress=progress, pin_cpus=args.pin_cpus,
                     namespace=args.namespace, control_delay=args.control_delay,
                     realtime=not args.no_realtime, node_params=node_params)
     except RunError as exc:
