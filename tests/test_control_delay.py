@@ -120,3 +120,43 @@ def test_a_delayed_sim_bag_analyses_as_the_sim_and_carries_the_computed_commands
     cmds = [T.parse_motor_torque_command(m)[1] for _, _, m in BagReader(tmp_path / "bag").messages(
         topics=[T.MOTOR_TORQUE_COMMAND])]
     assert np.array_equal(cmds, r.T_cmd)                    # stamped with the sample they were computed for
+
+
+@pytest.mark.parametrize("config,solver", [(None, "daqp"), (None, "explicit_c"), ("gap-adaptive", "explicit")])
+def test_a_skipping_controller_predicts_over_the_torques_the_plant_holds(config, solver):
+    """Samples a real-time node skipped (``skip(n)``, Skippable): at every update the MPC's
+    committed torques are those the plant's CommandSchedule then applies over [t_k, t_{k+N}),
+    the held command over the skipped samples' intervals included; a controller not told
+    predicts over the wrong ones."""
+    from backlash_common.controller import Skippable
+    from backlash_plant.command_schedule import CommandSchedule
+    sc = load_scenario(ROOT / "scenarios" / "paper_fig3.yaml")
+    res = simulate(sc, "mpc")
+    N, pns, K = 3, sc.period_ns, 400
+    skipped = set(range(40, 45)) | {100} | set(range(200, 202)) | set(range(303, 310))
+    runs = {}
+    for told in (True, False):
+        ctrl = make_controller(sc, "mpc", config, solver=solver, control_delay=N)
+        assert isinstance(ctrl, Skippable)
+        ctrl.reset(res.u_init)
+        sched = CommandSchedule(N, pns, 10**12, res.u_init)
+        committed, last = {}, 0
+        for k in range(K):
+            if k in skipped:
+                continue
+            if told and k - last > 1:
+                ctrl.skip(k - last - 1)
+            committed[k] = ctrl._memory()[2]
+            if ctrl._gap is not None:        # and the torque the gap estimator takes as acted last
+                committed[k] = committed[k] + [ctrl._gap.applied]
+            x = res.x[k]
+            u = ctrl.update(k * sc.period, sc.period, x[0], x[1], x[2] - x[3], res.w_ref[k], res.T_l[k])
+            assert sched.offer(k * pns, u, k * pns) == "accepted"
+            last = k
+        applied = [sched.torque(j)[0] for j in range(K + N)]
+        gap = ctrl._gap is not None
+        runs[told] = [k for k in committed if k and committed[k] != applied[k:k + N] + ([applied[k - 1]] if gap else [])]
+    assert runs[True] == []
+    # not told: wrong wherever the held command differs from those computed before the gap (at
+    # 45 the torque was at its limit, the same either way)
+    assert runs[False] and set(runs[False]) <= {k + i for k in (45, 101, 202, 310) for i in range(N)}

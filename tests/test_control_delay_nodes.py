@@ -156,6 +156,22 @@ def test_a_plant_catching_up_publishes_the_newest_sample_and_records_every_one()
         assert [parse_joint_state_cdr(d)[0] for d in on_dds] == [20 * PNS, 21 * PNS]
 
 
+def test_a_plant_catching_up_publishes_the_samples_whose_commands_can_still_be_on_time():
+    """With a delay N the newest N - 1 samples of a long catch-up go out on DDS: their commands
+    are due at least a period from now (the older ones could only be late)."""
+    from types import SimpleNamespace
+    from backlash_common.cdr import parse_joint_state_cdr
+    with Harness() as h:
+        f = FakeClockPlant(h, control_delay=5, steps=40, x0=[0.0] * 5, catchup_publish=4, record_batch=10.0)
+        p = f.node
+        on_dds = []
+        p.pub_js._pub = SimpleNamespace(is_activated=True, publish=on_dds.append, get_subscription_count=lambda: 1)
+        f.command(0, 1.0)
+        f.tick(20.0)                           # 19 periods late: samples 1 to 20 stepped
+        assert [parse_joint_state_cdr(d)[0] // PNS for d in on_dds] == [17, 18, 19, 20]
+        assert p.n["unpublished_samples"] == 16
+
+
 def test_wall_clock_starts_once_sample_0_is_answered():
     """The sampling clock starts when the controller has answered sample 0 (resent until then):
     the first round trip (discovery, first messages through new shared-memory segments) takes

@@ -228,6 +228,24 @@ def test_mpc_node_standalone(harness):
     assert {m.mode for _, m in cs} <= {1, -1, 2, -2}
 
 
+def test_the_node_tells_the_mpc_of_the_samples_it_skipped(harness):
+    """A gap in the samples the node computes (skipped on the wall clock, never come): the node
+    calls ``skip`` first, so the delay compensation predicts over the command the plant holds."""
+    from backlash_mpc.mpc_node import MPCNode
+    h = harness
+    c = Client(h)
+    node = h.add(MPCNode(context=h.ctx, parameter_overrides=params(control_delay=3)))
+    _ready(h, c, node)
+    c.ref.publish(T.speed_reference(0, 50.0))
+    assert h.spin_until(lambda: node.ref.count == 1, 5)
+    for i, k in enumerate([0, 1, 2, 3, 4, 9]):
+        c.state(k)
+        assert h.spin_until(lambda: len(c.commands()) == i + 1, 10)
+    u = {s // PNS: v for s, v in c.commands()}
+    # u_4 held over the intervals of samples 5 to 8, then u_9: the last N acting are u_4, u_4, u_9
+    assert node.ctrl._memory()[2] == [u[4], u[4], u[9]]
+
+
 def test_sample_0_waits_for_the_readers_of_the_commands(harness):
     """wait_for_command_subscribers: sample 0 is answered only once /motor_torque_command has that many
     matched readers (the plant resends it until then), so that a recorder misses no command. In a

@@ -87,6 +87,38 @@ def test_a_stray_sample_does_not_silence_the_wall_clock_controller(harness):
     assert h.spin_until(lambda: _diag_values(c).get("stray_states") == "1", 5)
 
 
+def test_the_wall_clock_controller_catches_up_on_the_samples_that_can_still_be_on_time(harness, monkeypatch):
+    """Samples that queued up while the controller was held off (``_serve_queue``, the loop of
+    its own process): oldest first, each whose command can still meet its deadline with two
+    periods to spare is computed, the older ones are skipped; the newest is computed unless more
+    than N periods late. The node's clock is a fake one here."""
+    from types import SimpleNamespace
+    from rclpy.serialization import serialize_message
+    from backlash_common import controller_node as CN
+    h = harness
+    c = Client(h)
+    node = h.add(PINode(context=h.ctx, parameter_overrides=params(
+        p=1.0, i=0.0, diagnostics_period=10.0, clock="wall", control_delay=5)))
+    _ready(h, c, node)
+    now = [10**12]
+
+    def queue(*ks):
+        msgs = [(serialize_message(T.joint_states(k * PNS, [0.0] * 5, 0.0, 0.0)), None) for k in ks]
+        return lambda: msgs.pop(0) if msgs else None
+    with monkeypatch.context() as m:
+        m.setattr(CN, "time", SimpleNamespace(monotonic_ns=lambda: now[0], perf_counter=time.perf_counter,
+                                             process_time=time.process_time))
+        node._serve_queue(queue(0))
+        now[0] += PNS
+        node._serve_queue(queue(1))            # on time: the fastest delivery
+        now[0] += 12 * PNS                     # held off for 12 periods: samples 2 to 13 queued
+        node._serve_queue(queue(*range(2, 14)))
+    # sample j is (13 - j) periods late: 2..9 more than N - 2 = 3 (skipped), 10..12 and the newest not
+    assert h.spin_until(lambda: len(c.commands()) == 6, 5), node.n
+    assert [s // PNS for s, _ in c.commands()] == [0, 1, 10, 11, 12, 13]
+    assert node.n["skipped_samples"] == 8 and node.n["backlog_max"] == 12
+
+
 def test_a_restarted_stream_resets_the_controller_and_is_answered(harness):
     h = harness
     c = Client(h)

@@ -123,11 +123,14 @@ def test_wall_clock_old_law_runs_until_the_new_one_is_designed():
         got = dict((s, m.effort[0]) for s, m in d.rec.msgs[T.MOTOR_TORQUE_COMMAND])
         ref = SwitchedMPC("paper-tuned", control_delay=2)
         new = ref.redesign(config=with_overrides(load_config("paper-tuned"), OVERRIDES))
-        want = {}
+        want, prev = {}, None
         for s in sorted(got):
             if s >= applied and new is not None:
                 ref.take_over(new)
                 new = None
+            if prev is not None and s - prev > PNS:
+                ref.skip((s - prev) // PNS - 1)    # as the node: the samples it did not answer
+            prev = s
             want[s] = ref.update(s * 1e-9 if s % PNS else (s // PNS) * TAU, TAU, *sent[s], W_REF, 0.0)
         assert new is None and applied in got
         assert got == want

@@ -16,6 +16,7 @@ import time
 import numpy as np
 import pytest
 
+from backlash_common.controller import Skippable
 from backlash_common.scenario import load_scenario
 from backlash_plant import BacklashPlant
 from backlash_tools.sim import make_controller, simulate
@@ -81,8 +82,12 @@ def test_wall_run_semantics(kind, margin, tmp_path):
     ctrl = make_controller(sc, kind, control_delay=N)
     ctrl.reset(u_init)
     w_ref = sc.reference_samples()
+    last = None
     for s in computed:
         k = s // pns
+        if last is not None and k - last > 1 and isinstance(ctrl, Skippable):
+            ctrl.skip(k - last - 1)                  # as the node: the plant held u_(k-1) over the gap
+        last = k
         w_m, w_l, th_m, th_l = x[k]                  # a computed sample was published
         assert ctrl.update(k * sc.period, sc.period, w_m, w_l, th_m - th_l, w_ref[k], T_l[k]) == u[s], k
     # each interval's torque: the command due, or an earlier one held / applied late, or zero

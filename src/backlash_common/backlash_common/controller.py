@@ -34,3 +34,16 @@ class Controller(Protocol):
                w_ref: float, T_l: float) -> float:
         """One sample: measured w_m, w_l [rad/s], dtheta = th_m - th_l [rad], w_ref [rad/s],
         T_l [N m] at t_k = ``time``; returns the motor torque T_m [N m], always finite."""
+
+
+@runtime_checkable
+class Skippable(Protocol):
+    """Optional: a controller whose memory covers the samples it was not asked for.
+
+    A real-time node that skips samples (their commands could only be late) calls ``skip(n)``
+    before the next ``update``: over the intervals of those n samples the plant holds u_{k-1}
+    (docs/INTERFACES.md, the delay contract), so a controller that predicts over the torques it
+    committed (the MPC's delay compensation) commits u_{k-1} n times more."""
+
+    def skip(self, n: int) -> None:
+        """``n`` >= 1 samples went by without an ``update``."""

@@ -25,9 +25,10 @@ memory cleared), logged and on /diagnostics (``stream_restarts``); a few samples
 Wall clock (``trigger`` sample, default): the sample clock drives the controller, as a sampling
 interrupt drives a drive's control loop: it computes u_k as soon as sample k arrives, from the
 profile values in force at t_k, and stamps it with t_k. A sample whose command could only reach
-the plant after its deadline is skipped (``skipped_samples``): with ``receive`` waitset those
-that queued up behind a newer one, in any case those that arrive more than N periods later than
-the fastest delivery seen.
+the plant after its deadline is skipped (``skipped_samples``): those that arrive more than N
+periods later than the fastest delivery seen and, with ``receive`` waitset, those that queued up
+behind a newer one more than N - 2 periods late (the others are computed oldest first: with a
+long delay a stalled controller catches up instead of holding).
 In its own process (``main``) the node waits for samples on an rcl wait set and takes them, and
 its profile inputs, without an executor; ``controller_state`` goes out every ``state_every``
 samples and whenever the mode or the fallback flag changes, so that one message per period is
@@ -58,6 +59,7 @@ from sensor_msgs.msg import JointState
 from . import topics as T
 from .cdr import ControllerStateCdr, CdrTemplate, parse_joint_states_raw, parse_measured_joint_states_raw
 from .diagnostics import diag_array, diag_status, flatten
+from .controller import Skippable
 from .input_subscription import InputSubscription
 from . import node_parameters as N
 from .managed_node import ManagedNode, declare_once
@@ -370,7 +372,9 @@ class ControllerNode(Refusals, ManagedNode):
             setattr(self, name, None)
 
     # ------------------------------------------------------------------ inputs
-    def _on_joint_states(self, raw: bytes) -> None:
+    def _on_joint_states(self, raw: bytes, margin_ns: int = 0) -> None:
+        """A sample (CDR bytes); wall clock: skipped if its command could reach the plant only
+        later than ``margin_ns`` before its deadline (``_too_late``)."""
         if not self.active:
             self.n["inactive_samples"] += 1     # an inactive controller computes nothing
             return
@@ -428,7 +432,7 @@ class ControllerNode(Refusals, ManagedNode):
                 # no command from profile values not known to be complete (the plant holds)
                 self.n["profile_waits"] += 1
                 return
-            if self._too_late(s):
+            if self._too_late(s, margin_ns):
                 self.n["skipped_samples"] += 1
                 return
             self._compute(s, *y)
@@ -469,12 +473,45 @@ class ControllerNode(Refusals, ManagedNode):
         if self._throttle_diag(r):
             self.publish_diagnostics(full=False)
 
-    def _too_late(self, s: int) -> bool:
+    def _serve_queue(self, take) -> None:
+        """Wall clock, ``receive`` waitset: the samples ``take()`` gives (raw, info) until None.
+        The newest is computed, and of those that queued up while the controller was held off the
+        ones whose commands can still meet their deadlines with two periods to spare (oldest
+        first: the earliest deadline first; so none with a delay of 1 or 2, where the newest
+        alone has the time); the others are skipped (counted), as a drive's control
+        interrupt skips the overrun ones: their commands could only be late, and computing them
+        would make the next ones late too (measured: a controller that computed every queued
+        sample fell further behind until the watchdog zeroed the torque)."""
+        last = take()
+        if last is None:
+            return
+        r = take()
+        queued = None
+        while r is not None:             # (a list only when samples queued up)
+            if queued is None:
+                queued = []
+            queued.append(last)
+            last = r
+            r = take()
+        if queued is not None and len(queued) + 1 > self.n["backlog_max"]:
+            self.n["backlog_max"] = len(queued) + 1
+        if queued is not None or self.n["samples"] % 16 == 0:
+            # the profile every 16 samples (published ahead of time; an empty take costs 4-7 us
+            # after a wait here)
+            for sub in self._inputs:
+                sub.drain()
+        if queued is not None:
+            for q in queued:
+                self._on_joint_states(q[0], margin_ns=2 * self.period_ns)
+        self._on_joint_states(last[0])
+
+    def _too_late(self, s: int, margin_ns: int = 0) -> bool:
         """Wall clock: would the command of sample ``s`` (stamp, ns) reach the plant only after its
         deadline (tick k+N)? The plant's clock (started once sample 0 was answered) is estimated from
         the fastest delivery seen (arrival - stamp, its minimum over the last few thousand samples, so
-        that a plant whose timeline slipped is followed): a sample that arrives more than N periods later than that is skipped,
-        its command could only be late (a drive's control interrupt skips an overrun the same way)."""
+        that a plant whose timeline slipped is followed): a sample that arrives more than N periods
+        (less ``margin_ns``) later than that is skipped, its command could only be late (a drive's
+        control interrupt skips an overrun the same way)."""
         if s == 0:
             return False          # sample 0 is resent until answered: the plant's clock starts after it
         now = time.monotonic_ns()
@@ -488,7 +525,7 @@ class ControllerNode(Refusals, ManagedNode):
         if off < lo:
             self._arrival_off = off
             return False
-        return off - lo > self.delay * self.period_ns
+        return off - lo > self.delay * self.period_ns - margin_ns
 
     def _on_reference(self, msg: JointState) -> None:
         try:
@@ -549,6 +586,11 @@ class ControllerNode(Refusals, ManagedNode):
         t = k * self.period if rem == 0 else s * 1e-9     # as backlash_tools.sim: t_k = k * period
         t0 = time.perf_counter()
         try:
+            last = self.last_stamp
+            if last >= 0 and s - last > self.period_ns and isinstance(self.ctrl, Skippable):
+                # samples skipped since the last command (or failed): the plant holds that one
+                # over their intervals, and a predicting controller must know
+                self.ctrl.skip((s - last) // self.period_ns - 1)
             if self.sensed:
                 u = self.ctrl.sample(s, t, self.period, y, w_ref, T_l, self.load.value_at)
             else:
@@ -635,29 +677,7 @@ class ControllerNode(Refusals, ManagedNode):
                             sub.drain()
                         self._on_joint_states(r[0])
                 else:
-                    # real time: the newest sample. Samples that queued up while the controller
-                    # was held off are skipped (counted), as a drive's control interrupt skips
-                    # the overrun ones: their commands could only be late, and computing them
-                    # would make the next ones late too (measured: a controller that computed
-                    # every queued sample fell further behind until the watchdog zeroed the torque)
-                    last, backlog = None, 0
-                    while True:
-                        r = take()
-                        if r is None:
-                            break
-                        backlog += 1
-                        last = r
-                    if last is not None:
-                        if backlog > 1:
-                            self.n["skipped_samples"] += backlog - 1
-                            if backlog > self.n["backlog_max"]:
-                                self.n["backlog_max"] = backlog
-                        if self.n["samples"] % 16 == 0 or backlog > 1:
-                            # the profile every 16 samples (published ahead of time; an empty
-                            # take costs 4-7 us after a wait here)
-                            for sub in self._inputs:
-                                sub.drain()
-                        self._on_joint_states(last[0])
+                    self._serve_queue(take)
                 now = time.monotonic_ns()
                 if now >= next_spin:
                     next_spin = now + spin_ns

@@ -191,6 +191,30 @@ class SwitchedMPC:
         self._record(code, fb, u, u - u_prev, time)
         return u
 
+    def skip(self, n: int) -> None:
+        """``n`` samples went by without an ``update`` (a real-time node skipped them): the plant
+        holds u_{k-1} over their intervals, so u_{k-1} joins the committed torques of the delay
+        prediction n times (``Skippable``; without compensation nothing changes)."""
+        m = min(int(n), self.control_delay)
+        if m <= 0:
+            return
+        u = self._u
+        c = self._c
+        if c is not None:
+            st = c.state
+            if hasattr(st, "ring"):
+                N = len(st.ring)
+                for _ in range(m):
+                    st.ring[st.ring_pos] = u
+                    st.ring_pos = (st.ring_pos + 1) % N
+            return
+        pred = self._predictor
+        if pred is not None:
+            for _ in range(m):
+                pred.commit(u)
+        if self._gap is not None:
+            self._gap.skip(n, u)
+
     def _solve(self, code: int, w_m: float, w_l: float, dtheta: float, w_ref: float, T_l: float,
                u_prev: float, hold: bool = False) -> tuple[float, bool]:
         """u_k = u_{k-1} + Delta u_k of law ``code`` (its state vector filled in place: contact

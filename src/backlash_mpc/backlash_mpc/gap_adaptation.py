@@ -49,6 +49,14 @@ class GapAdaptation:
         self._i = 0
         self.applied = u
 
+    def skip(self, n: int, u: float) -> None:
+        """n samples skipped: the plant held ``u`` over their intervals (``SwitchedMPC.skip``)."""
+        ring = self._ring
+        for _ in range(min(int(n), len(ring))):
+            ring[self._i] = u
+            self._i = (self._i + 1) % len(ring)
+        self.applied = ring[self._i]
+
     def step(self, mpc, time, w_m, w_l, dtheta, w_ref, T_l) -> float:
         est = self.estimator
         est.update(w_m, w_l, dtheta, self.applied)

@@ -29,7 +29,8 @@ is met), otherwise the newest that has arrived or the one it holds (a deadline m
 steps to x_{k+1}. Zero torque only once the held command has outlived its interval by more than
 ``command_timeout``: a stale-command watchdog (default 0.1 s, as drives' and ros2_control's
 command timeouts: it detects a controller that stopped, not a late sample). Ticks that came late
-are caught up (every sample is published; at most ``max_catchup`` per tick). gear_state goes out
+are caught up (at most ``max_catchup`` per tick; every sample is published, of a catch-up longer
+than ``catchup_publish`` only the newest max(1, N - 1)). gear_state goes out
 every ``gear_state_every`` samples and on a mode change, so that one message is published per
 period. Real-time scheduling: ``thread_priority``, ``cpu_affinity``, ``lock_memory``, ``cpu_dma_latency``.
 Round-trip latency (sample published -> command for it received) is measured in both modes.
@@ -129,7 +130,8 @@ PARAMS = (
     P("max_catchup", 400, "wall clock: at most this many steps in one late tick (each published); "
       "older missed periods are dropped from the timeline (counted)", ge=1, le=100000),
     P("catchup_publish", 8, "wall clock: a tick more than this many periods late steps the missed "
-      "samples but publishes only the newest (counted: unpublished_samples), so that the plant catches "
+      "samples but publishes only the newest max(1, control_delay - 1), whose commands can still be on "
+      "time (the others counted: unpublished_samples), so that the plant catches "
       "up (with record_batch the others still go to the recorder: the bag has every sample); 0 = "
       "publish every sample", ge=0, le=100000),
     P("gear_state_every", 40, "wall clock: publish gear_state every this many samples and on every "
@@ -756,10 +758,13 @@ class PlantNode(Refusals, ManagedNode):
             self.n["dropped_periods"] += todo - mc
             todo = mc
         quiet = self._catchup_publish and todo > self._catchup_publish
+        # when quiet, the newest max(1, N - 1) samples still go out: their commands can meet their
+        # deadlines (a period to spare), so a long delay rides out a stall without holding
+        loud = todo - max(1, self.delay - 1)
         for i in range(todo):
             self.k += 1
             self.t_ns = self.k * pns
-            if quiet and i < todo - 1 and not (self.steps and self.k >= self.steps):
+            if quiet and i < loud and not (self.steps and self.k >= self.steps):
                 # far behind: step, do not publish (counted); publishing costs most of a period,
                 # so a plant publishing every missed sample fell further behind until it collapsed.
                 # With record_batch the sample still goes into the recorder's batch (microseconds)
