@@ -7,6 +7,8 @@ Each run reports, from the nodes' own counters (``backlash_tools.deadlines``) an
 * plant tick jitter (tick start - its absolute deadline) median / p99 / max, round trip
   (sample k published -> command of k received by the plant) median / p99;
 * CPU per period (process CPU time, every thread) of plant and controller;
+* where the misses came from: samples the plant stepped but did not publish (a long catch-up),
+  samples the controller skipped (too late), commands that arrived after their deadline;
 * the host's CPU steal over the run (/proc/stat) and the load average before it: this machine is a
   VM shared with other work, every wall-clock figure must be read with them; and, once before the
   runs, the host's speed (``bench/hostspeed.py``: steal does not show all a host takes);
@@ -40,6 +42,8 @@ Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog)
     hog-pi, hog-mpc           paper_fig3 while a SCHED_FIFO 70 hog takes --hog of each CPU in 2 ms
                               bursts (emulated steal: the CPU is gone for the loop, as under a host
                               that steals it)
+    hogdelay-pi, -mpc         hog-* with --control-delay --hog-delay (default 12 samples, 3 ms: a
+                              deadline past the hog's 2 ms bursts)
 
     .venv/bin/python bench/bench_wall.py [--runs ...] [--repeat R] [--json]
 
@@ -153,6 +157,9 @@ def one_run(path: Path, kind: str, tmp: Path, domain: int, delay=None, realtime=
                                          (node_params or {}).get("controller", {}).get("solver")),
                plant_tick_cpu=plant.get("tick_cpu_per_period"), plant_loop_cpu=plant.get("loop_cpu_per_period"),
                controller_backlog_max=ctrl.get("backlog_max"))
+    # where the misses came from: samples the controller skipped or never got, commands late
+    row.update({k: plant.get(k, 0) for k in ("unpublished_samples", "late_commands", "dropped_periods")},
+               skipped_samples=ctrl.get("skipped_samples", 0))
     _rm(out)
     return row
 
@@ -214,6 +221,9 @@ def fmt(r: dict) -> str:
          f"rtt {us(r.get('round_trip_median'))}/{us(r.get('round_trip_p99'))} us, CPU/period plant "
          f"{us(r.get('plant_cpu_per_period'))} us ctrl {us(r.get('controller_cpu_per_period'))} us, steal "
          f"{pct(r.get('steal'))} %, load {r.get('loadavg', 0):.1f}")
+    if "skipped_samples" in r:
+        s += (f", unpublished {r['unpublished_samples']} skipped {r['skipped_samples']} "
+              f"late {r['late_commands']}")
     if "rebounds" in r:
         s += (f"; rebounds {r['rebounds']}, max impact {r['max_impact_speed']:.3f} rad/s, samples "
               f"{r['samples']}/{r['expected']}, = sim to {r['equal_to_sim']}")
@@ -230,6 +240,8 @@ def main(argv=None) -> int:
     ap.add_argument("--floor-seconds", type=float, default=10.0)
     ap.add_argument("--wake-margin", type=float, default=40e-6, help="margin-* runs: the plant's wake_margin [s]")
     ap.add_argument("--hog", type=float, default=0.2, help="share of each CPU the hog takes (hog-* runs)")
+    ap.add_argument("--hog-delay", type=int, default=12,
+                    help="hogdelay-* runs: the control delay [samples] (default 12: a deadline of 3 ms, past a 2 ms burst)")
     ap.add_argument("--domain-id", type=int, default=int(os.environ.get("BENCH_DOMAIN_ID", "90")))
     ap.add_argument("--wait-load", type=float, default=None, metavar="L",
                     help="before each run wait (at most --wait-max s) until the 1-minute load average is below L")
@@ -282,7 +294,9 @@ def main(argv=None) -> int:
                 kw["node_params"] = {"plant": {"wall_loop": "timer"}, "controller": {"trigger": "timer"}}
             elif setup == "margin":
                 kw["node_params"] = margin
-            elif setup == "hog":
+            elif setup in ("hog", "hogdelay"):
+                if setup == "hogdelay":
+                    kw["delay"] = a.hog_delay
                 procs = hog(a.hog, 60.0)
                 time.sleep(0.5)
             try:

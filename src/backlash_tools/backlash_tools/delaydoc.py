@@ -1,7 +1,8 @@
 """The computational-delay section of docs/RESULTS.md: the paper's benchmark with a delay of 1 and
 2 samples (the command computed from sample k acts over [t_{k+N}, t_{k+N+1})), for both paper
 scenarios: the MPC with the delay compensation (prediction N samples ahead with its design
-model, ``backlash_mpc.delay``), the same MPC without it, and the PI, beside delay 0.
+model, ``backlash_mpc.delay``), the same MPC without it, and the PI, beside delay 0; and the
+compensated MPC at the longer delays of ``LONG_DELAYS`` (how long a deadline it tolerates).
 
     python -m backlash_tools.delaydoc                         # print the section
     python -m backlash_tools.delaydoc --update docs/RESULTS.md  # replace (or append) it in the page
@@ -19,6 +20,8 @@ from pathlib import Path
 HEADING = "## Computational delay (beyond the paper)"
 SCENARIOS = ("paper_fig3", "paper_fig3_steady")
 DELAYS = (0, 1, 2)
+#: the longer delays of the compensated MPC alone: the deadline a host that stalls needs
+LONG_DELAYS = (3, 4, 6, 8, 9, 10, 12, 16)
 #: (label, controller, compensate) of each row set
 SETUPS = (("MPC paper-tuned, compensated", "mpc", True), ("MPC paper-tuned, not compensated", "mpc", False),
           ("PI conditional_integration", "pi", True))
@@ -39,7 +42,25 @@ def measure() -> dict:
                 ctrl = make_controller(sc, kind, control_delay=n, compensate_delay=comp)
                 res = simulate(sc, kind, ctrl=ctrl, control_delay=n)
                 out[(name, label, n)] = compute_metrics(res.trace())
+        for n in LONG_DELAYS:
+            out[(name, SETUPS[0][0], n)] = compute_metrics(simulate(sc, "mpc", control_delay=n).trace())
     return out
+
+
+def holds(m: dict) -> bool:
+    """The MPC's claims: 0 rebounds, every impact below 1 rad/s."""
+    return m["rebounds"] == 0 and m["max_impact_speed"] < 1.0
+
+
+def longest(r: dict) -> int:
+    """The longest delay up to which the compensated MPC keeps its claims on both scenarios at
+    every delay measured."""
+    ok = 0
+    for n in sorted(set(DELAYS[1:]) | set(LONG_DELAYS)):
+        if not all(holds(r[(name, SETUPS[0][0], n)]) for name in SCENARIOS):
+            break
+        ok = n
+    return ok
 
 
 def _seg(m, kind, key):
@@ -95,6 +116,19 @@ def section(results: dict | None = None) -> str:
               f"{worst:.3f} rad/s. Without the compensation the MPC rebounds "
               + ", ".join(f"{v} times ({k[0]}, delay {k[1]})" for k, v in unc.items())
               + "; the PI rebounds " + ", ".join(f"{v} ({k[0]}, delay {k[1]})" for k, v in pi.items()) + ".", ""]
+    lines += ["### How long a delay the compensation holds", "",
+              "A loop on a host that stalls it for a while meets its deadlines only with a delay longer than "
+              "the stall (docs/BENCHMARKS.md, \"A deadline longer than the stalls\"); the compensated MPC at "
+              "longer delays (rebounds, largest impact [rad/s]):", "",
+              "| delay [samples] | [ms] | " + " | ".join(f"`{name}`" for name in SCENARIOS) + " |",
+              "|---|---|" + "---|" * len(SCENARIOS)]
+    for n in sorted(set(DELAYS[1:]) | set(LONG_DELAYS)):
+        lines.append(f"| {n} | {n * 0.25:g} | " + " | ".join(
+            f"{r[(name, SETUPS[0][0], n)]['rebounds']}, {r[(name, SETUPS[0][0], n)]['max_impact_speed']:.3f}"
+            for name in SCENARIOS) + " |")
+    n = longest(r)
+    lines += ["", f"The claims hold on both scenarios up to a delay of {n} samples ({n * 0.25:g} ms); beyond, the "
+              "landings get harder, on `paper_fig3_steady` first.", ""]
     return "\n".join(lines)
 
 
