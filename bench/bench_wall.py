@@ -44,6 +44,7 @@ Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog)
                               that steals it)
     hogdelay-pi, -mpc         hog-* with --control-delay --hog-delay (default 12 samples, 3 ms: a
                               deadline past the hog's 2 ms bursts)
+    longhog-pi, -mpc          long-* under the same hog, with --hog-delay
 
     .venv/bin/python bench/bench_wall.py [--runs ...] [--repeat R] [--json]
 
@@ -267,10 +268,19 @@ def main(argv=None) -> int:
         if setup in ("floor", "floornorec"):
             r = floor_run(a.floor_seconds, tmp, a.domain_id, recorder_fifo=int(kind or 0),
                           record=setup == "floor")
-        elif setup in ("long", "longdirect", "marginlong"):
-            r = one_run(long_scenario(a.seconds_long, tmp), kind, tmp, a.domain_id,
-                        record_batch=setup != "longdirect",
-                        node_params=margin if setup == "marginlong" else None)
+        elif setup in ("long", "longdirect", "marginlong", "longhog"):
+            if setup == "longhog":
+                procs = hog(a.hog, a.seconds_long + 60.0)
+                time.sleep(0.5)
+            try:
+                r = one_run(long_scenario(a.seconds_long, tmp), kind, tmp, a.domain_id,
+                            record_batch=setup != "longdirect",
+                            node_params=margin if setup == "marginlong" else None,
+                            delay=a.hog_delay if setup == "longhog" else None)
+            finally:
+                for p in procs:
+                    p.kill()
+                    p.wait()
         else:
             kw = {}
             if setup == "delay1":
