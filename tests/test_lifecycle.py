@@ -4,6 +4,8 @@ torque once its controller is deactivated and stopped while it is itself inactiv
 after cleanup, a bad parameter at configure (failure with the reason, nothing built)."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -274,10 +276,16 @@ def test_wall_clock_plant_reactivated_and_controller_deactivated(h):
     k0, n_js, missed0, dropped0 = plant.k, len(got[T.JOINT_STATES]), plant.n["missed_periods"], plant.n["dropped_periods"]
     h.spin_for(0.3)                     # 1200 periods inactive
     assert plant.k == k0 and len(got[T.JOINT_STATES]) == n_js
+    t_act = time.monotonic_ns()
     assert plant.trigger_activate() == R.SUCCESS
     assert h.spin_until(lambda: plant.k >= k0 + 100, 30)
-    assert plant.n["dropped_periods"] == dropped0
-    assert plant.n["missed_periods"] - missed0 < 600, "the inactive time was counted as missed periods"
+    # the timeline since the re-activation (periods stepped, late or not, and dropped) is no longer
+    # than the time since the re-activation: the 1200 inactive periods are neither caught up nor
+    # dropped (a host stall meanwhile only moves both; the missed periods are within the stepped)
+    elapsed = (time.monotonic_ns() - t_act) // PNS
+    timeline = (plant.k - k0) + (plant.n["dropped_periods"] - dropped0)
+    assert timeline <= elapsed + 1, (timeline, elapsed, plant.n["missed_periods"] - missed0)
+    assert plant.n["missed_periods"] - missed0 <= plant.k - k0
     stamps = sorted({T.stamp_ns(m.header.stamp) // PNS for m in got[T.JOINT_STATES]})
     assert [k for k in stamps if k > k0][:3] == [k0 + 1, k0 + 2, k0 + 3]
     # the controller deactivated: the plant holds its last command for command_timeout, then zero
