@@ -23,7 +23,10 @@ Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog)
     direct-pi, direct-mpc     the recorder with readers of its own on the per-sample topics (as
                               before record_batch: a second reliable reader on each)
     nort-pi                   --no-realtime (no SCHED_FIFO, no pinning, no mlockall)
-    nolock-pi, noaff-pi       real time without lock_memory / without CPU pinning
+    nolock-pi, noaff-pi       real time without lock_memory / with cpu_affinity every CPU (the
+                              default since plant and controller are no longer pinned)
+    pin-pi, pin-mpc           paper-* with --pin-cpus (plant on the first CPU, controller on the
+                              second: the default before)
     nolatency-pi, -mpc        real time without the plant's PM QoS CPU latency request
                               (cpu_dma_latency:=-1: idle CPUs may halt)
     recfifo-pi                the recorder at SCHED_FIFO 40 (below the loop, above everything else)
@@ -45,6 +48,9 @@ Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog)
     hogdelay-pi, -mpc         hog-* with --control-delay --hog-delay (default 12 samples, 3 ms: a
                               deadline past the hog's 2 ms bursts)
     longhog-pi, -mpc          long-* under the same hog, with --hog-delay
+    longnoaff-pi, -mpc        long-* as noaff-*; longpin-*: as pin-*
+    hogpin-pi, -mpc           hogdelay-* with --pin-cpus
+    hognoaff-pi, -mpc         hogdelay-* with cpu_affinity every CPU (as noaff-*)
 
     .venv/bin/python bench/bench_wall.py [--runs ...] [--repeat R] [--json]
 
@@ -70,7 +76,7 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_RUNS = "paper-pi,paper-mpc,delay1-pi,delay1-mpc,nort-pi,nolock-pi,noaff-pi,nolatency-pi,recfifo-pi,timer-pi,floor"
+DEFAULT_RUNS = "paper-pi,paper-mpc,delay1-pi,delay1-mpc,nort-pi,nolock-pi,pin-pi,nolatency-pi,recfifo-pi,timer-pi,floor"
 
 _HOG = """
 import os, sys, time
@@ -124,7 +130,7 @@ def equal_to_sim(bag, scenario, kind: str, delay: int, solver=None) -> int:
 
 
 def one_run(path: Path, kind: str, tmp: Path, domain: int, delay=None, realtime=True, node_params=None,
-            recorder_priority=0, record_batch=True) -> dict:
+            recorder_priority=0, record_batch=True, pin_cpus=False) -> dict:
     from backlash_common.scenario import load_scenario
     from backlash_common.validation import ConfigError
     from backlash_tools.deadlines import summary
@@ -135,7 +141,8 @@ def one_run(path: Path, kind: str, tmp: Path, domain: int, delay=None, realtime=
     out = tmp / f"bag_{kind}_{time.monotonic_ns()}"
     load = os.getloadavg()[0]
     facts = run(sc, kind, out, domain_id=domain, clock="wall", control_delay=delay, realtime=realtime,
-                node_params=node_params, recorder_priority=recorder_priority, record_batch=record_batch)
+                node_params=node_params, recorder_priority=recorder_priority, record_batch=record_batch,
+                pin_cpus=pin_cpus)
     plant, ctrl = facts["stats"]["plant"], facts["stats"].get(kind, {})
     rt = summary(plant, ctrl, sc.period, steal=facts.get("steal"))
     row = {k: rt[k] for k in ("control_delay", "deadlines", "deadline_misses", "deadline_met_share",
@@ -268,15 +275,18 @@ def main(argv=None) -> int:
         if setup in ("floor", "floornorec"):
             r = floor_run(a.floor_seconds, tmp, a.domain_id, recorder_fifo=int(kind or 0),
                           record=setup == "floor")
-        elif setup in ("long", "longdirect", "marginlong", "longhog"):
+        elif setup in ("long", "longdirect", "marginlong", "longhog", "longnoaff", "longpin"):
             if setup == "longhog":
                 procs = hog(a.hog, a.seconds_long + 60.0)
                 time.sleep(0.5)
+            params = margin if setup == "marginlong" else None
+            if setup == "longnoaff":
+                cpus = sorted(os.sched_getaffinity(0))
+                params = {r: {"cpu_affinity": cpus} for r in ("plant", "controller")}
             try:
                 r = one_run(long_scenario(a.seconds_long, tmp), kind, tmp, a.domain_id,
-                            record_batch=setup != "longdirect",
-                            node_params=margin if setup == "marginlong" else None,
-                            delay=a.hog_delay if setup == "longhog" else None)
+                            record_batch=setup != "longdirect", node_params=params,
+                            delay=a.hog_delay if setup == "longhog" else None, pin_cpus=setup == "longpin")
             finally:
                 for p in procs:
                     p.kill()
@@ -295,6 +305,8 @@ def main(argv=None) -> int:
                 kw["node_params"] = {r: {"lock_memory": False} for r in ("plant", "controller", "profile")}
             elif setup == "nolatency":
                 kw["node_params"] = {"plant": {"cpu_dma_latency": -1}}
+            elif setup == "pin":
+                kw["pin_cpus"] = True
             elif setup == "noaff":
                 cpus = sorted(os.sched_getaffinity(0))
                 kw["node_params"] = {r: {"cpu_affinity": cpus} for r in ("plant", "controller")}
@@ -304,9 +316,13 @@ def main(argv=None) -> int:
                 kw["node_params"] = {"plant": {"wall_loop": "timer"}, "controller": {"trigger": "timer"}}
             elif setup == "margin":
                 kw["node_params"] = margin
-            elif setup in ("hog", "hogdelay"):
-                if setup == "hogdelay":
+            elif setup in ("hog", "hogdelay", "hognoaff", "hogpin"):
+                if setup in ("hogdelay", "hognoaff", "hogpin"):
                     kw["delay"] = a.hog_delay
+                kw["pin_cpus"] = setup == "hogpin"
+                if setup == "hognoaff":
+                    cpus = sorted(os.sched_getaffinity(0))
+                    kw["node_params"] = {r: {"cpu_affinity": cpus} for r in ("plant", "controller")}
                 procs = hog(a.hog, 60.0)
                 time.sleep(0.5)
             try:

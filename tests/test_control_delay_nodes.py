@@ -344,9 +344,12 @@ def test_wait_until_sleeps_to_the_margin_then_spins_to_the_deadline(monkeypatch)
 
 def test_realtime_parameters_of_the_wall_run():
     from backlash_tools.launch import realtime_params
-    assert realtime_params("plant", [0, 1]) == {"thread_priority": 60, "lock_memory": True, "cpu_affinity": [0],
-                                                "cpu_dma_latency": 0}
-    assert realtime_params("controller", [0, 1]) == {"thread_priority": 55, "lock_memory": True,
-                                                     "cpu_affinity": [1]}
-    assert realtime_params("profile", [0, 1]) == {"thread_priority": 50, "lock_memory": True}
-    assert "cpu_affinity" not in realtime_params("plant", [3])      # one CPU: no pinning
+    # by default free on every CPU; --pin-cpus: plant on the first, controller on the second
+    assert realtime_params("plant", [0, 1]) == {"thread_priority": 60, "lock_memory": True, "cpu_dma_latency": 0}
+    assert realtime_params("controller", [0, 1]) == {"thread_priority": 55, "lock_memory": True}
+    assert realtime_params("plant", [0, 1], pin=True) == {"thread_priority": 60, "lock_memory": True,
+                                                          "cpu_affinity": [0], "cpu_dma_latency": 0}
+    assert realtime_params("controller", [0, 1], pin=True) == {"thread_priority": 55, "lock_memory": True,
+                                                               "cpu_affinity": [1]}
+    assert realtime_params("profile", [0, 1], pin=True) == {"thread_priority": 50, "lock_memory": True}
+    assert "cpu_affinity" not in realtime_params("plant", [3], pin=True)      # one CPU: no pinning

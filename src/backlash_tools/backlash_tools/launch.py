@@ -20,10 +20,9 @@ commands nothing.
 
 Wall clock: the computational delay N (``control_delay``, at least 1) is given to plant and
 controller alike; the nodes run with real-time scheduling as ros2_control's controller_manager
-does (:data:`REALTIME`: SCHED_FIFO ordered plant > controller > profile, plant and controller each
-pinned to its own CPU when there are two, memory locked, the plant holding a PM QoS CPU latency
-request of :data:`CPU_LATENCY`; the recorder at normal priority, it is buffered), unless
-``realtime=False``.
+does (:data:`REALTIME`: SCHED_FIFO ordered plant > controller > profile, free on every CPU
+unless ``pin_cpus``, memory locked, the plant holding a PM QoS CPU latency request of
+:data:`CPU_LATENCY`; the recorder at normal priority, it is buffered), unless ``realtime=False``.
 
 Namespace: every node is started with ``--ros-args -r __ns:=NS`` (its relative topic names then
 resolve under NS, the recorder records NS's topics); outside the root namespace the plant does
@@ -76,14 +75,18 @@ REALTIME = {"plant": 60, "controller": 55, "profile": 50}
 CPU_LATENCY = 0
 
 
-def realtime_params(role: str, cpus=None) -> dict:
+def realtime_params(role: str, cpus=None, pin: bool = False) -> dict:
     """The real-time node parameters of ``role`` (plant, controller, profile) on the wall clock:
-    thread_priority, lock_memory, for plant and controller their own CPU when this process may
-    use two or more (plant the first, controller the second), and for the plant cpu_dma_latency
-    CPU_LATENCY (its request covers every CPU)."""
+    thread_priority, lock_memory, for the plant cpu_dma_latency CPU_LATENCY (its request covers
+    every CPU), and with ``pin`` (``--pin-cpus``) for plant and controller their own CPU when this
+    process may use two or more (plant the first, controller the second). Unpinned by default:
+    a FIFO thread free on every CPU moves away from a CPU the host (or a hog) takes, a pinned one
+    waits (docs/BENCHMARKS.md, "Pinned or free")."""
     out = {"thread_priority": REALTIME[role], "lock_memory": True}
     if role == "plant":
         out["cpu_dma_latency"] = CPU_LATENCY
+    if not pin:
+        return out
     if cpus is None:
         try:
             cpus = sorted(os.sched_getaffinity(0))
@@ -135,10 +138,11 @@ class NodePlan:
 
 def plan(scenario_path: str, controller: str, out, *, clock: str = "sim", delay: int = 0, namespace: str = "/",
          record: bool = True, config=None, solver=None, realtime: bool = True, node_params=None,
-         cpus=None, record_batch: bool = True) -> list:
+         cpus=None, record_batch: bool = True, pin_cpus: bool = False) -> list:
     """The nodes of a run, in start order (recorder, controller, plant, profile): :class:`NodePlan`
-    each. ``delay``: the resolved computational delay; ``cpus``: the CPUs to pin to on the wall
-    clock (None: this process's affinity); ``node_params``: {role: {parameter: value}} added last;
+    each. ``delay``: the resolved computational delay; ``pin_cpus``: on the wall clock plant and
+    controller pinned through cpu_affinity to ``cpus`` (None: this process's affinity), the first
+    two; ``node_params``: {role: {parameter: value}} added last;
     ``record_batch``: the recorder takes the per-sample topics from the nodes' batches (false: it
     subscribes them, a second reader on each; benchmarks compare the two)."""
     extra = {k: dict(v) for k, v in (node_params or {}).items()}
@@ -146,7 +150,7 @@ def plan(scenario_path: str, controller: str, out, *, clock: str = "sim", delay:
     remaps = {} if ns == "/" else {"__ns": ns}
     publish_clock = ns == "/"
     sim = clock == "sim"
-    rt = (lambda role: realtime_params(role, cpus)) if (realtime and not sim) else (lambda role: {})
+    rt = (lambda role: realtime_params(role, cpus, pin_cpus)) if (realtime and not sim) else (lambda role: {})
     batch, direct = recording(record, record_batch)
     # sim clock: the loop runs below the recorder's priority, so that on a busy machine the
     # scheduler slows the lockstep loop rather than starving the recorder (whose reader
@@ -309,7 +313,7 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
     try:
         nodes = {p.role: p for p in plan(sc_path, controller, out, clock=clock, delay=delay, namespace=ns,
                                          record=record, config=config, solver=solver, realtime=realtime,
-                                         node_params=extra, record_batch=record_batch)}
+                                         node_params=extra, record_batch=record_batch, pin_cpus=pin_cpus)}
         sim = clock == "sim"
 
         def start(role):
@@ -328,8 +332,8 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
         plant = start("plant")
         start("profile")
         if pin_cpus:
-            # plant and controller on CPUs of their own (lockstep 1.2-1.6x the steps/s with the
-            # recorder, docs/BENCHMARKS.md; the wall clock pins through cpu_affinity)
+            # plant and controller on a CPU each (lockstep 1.2-1.6x the steps/s with the
+            # recorder, docs/BENCHMARKS.md; on the wall clock cpu_affinity pins the loop too)
             cpus = sorted(os.sched_getaffinity(0))
             if len(cpus) >= 2:
                 facts["pinned_cpus"] = {"plant": plant.pin(cpus[0]), "controller": ctrl_child.pin(cpus[1])}

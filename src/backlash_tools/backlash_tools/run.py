@@ -72,11 +72,12 @@ def parser() -> argparse.ArgumentParser:
                    help="pin the plant to the first CPU this process may use and the controller to the second "
                         "(lockstep 1.2-1.6x the steps/s with the recorder on an otherwise idle 2-core machine, "
                         "docs/BENCHMARKS.md; worse if those CPUs are busy; the wall clock pins through the nodes' "
-                        "cpu_affinity)")
+                        "cpu_affinity, where unpinned, the default, held more deadlines here: a FIFO loop free on "
+                        "every CPU moves away from one the host takes)")
     p.add_argument("--no-realtime", action="store_true",
-                   help="wall clock: no SCHED_FIFO, CPU pinning, memory locking or CPU latency request (default: "
-                        "plant, controller and profile at FIFO 60/55/50, plant and controller on CPUs of their own, "
-                        "memory locked, the plant holding cpu_dma_latency 0); sim clock: no CPU latency request "
+                   help="wall clock: no SCHED_FIFO, memory locking or CPU latency request (default: "
+                        "plant, controller and profile at FIFO 60/55/50, memory locked, the plant holding "
+                        "cpu_dma_latency 0); sim clock: no CPU latency request "
                         "(default: held by this process over the run, when the OS allows)")
     p.add_argument("--wake-margin", type=float, default=None, metavar="S",
                    help="wall clock: the plant sleeps to S seconds before each tick's deadline and "

@@ -10,8 +10,8 @@
     and the profile is complete, so the order does not matter). autostart:=false leaves them
     unconfigured for a lifecycle manager (ros2 lifecycle set, nav2_lifecycle_manager).
   - control_delay -1 lets the nodes resolve the scenario's delay (the same rule as backlash run);
-    on the wall clock with realtime the plant is pinned to CPU 0 and the controller to CPU 1
-    (backlash run does that when it may use two CPUs).
+    on the wall clock with realtime plant and controller are free on every CPU, as in backlash run
+    without pin-cpus (set their cpu_affinity to pin them).
   The recorder writes an MCAP bag folder (out, which must not exist or be empty); record:=false
   leaves it out. Plant and controller hand it the per-sample topics in batches (record_batch 0.05 s,
   backlash_tools.launch.RECORD_BATCH): it has no reader of its own on them. Paths: give the scenario as an absolute path.
@@ -26,7 +26,7 @@
   <arg name="namespace" default="/" description="every node under this namespace; the plant publishes /clock only in the root"/>
   <arg name="out" default="bag" description="the recorder's bag folder (new or empty)"/>
   <arg name="record" default="true" description="start the recorder"/>
-  <arg name="realtime" default="true" description="wall clock: SCHED_FIFO 60/55/50 for plant/controller/profile, plant and controller pinned, memory locked, the plant holding a CPU latency request of 0 us (cpu_dma_latency)"/>
+  <arg name="realtime" default="true" description="wall clock: SCHED_FIFO 60/55/50 for plant/controller/profile (free on every CPU, as backlash run without --pin-cpus), memory locked, the plant holding a CPU latency request of 0 us (cpu_dma_latency)"/>
   <arg name="autostart" default="true" description="managed nodes configure and activate themselves; false: unconfigured, for a lifecycle manager"/>
 
   <let name="rt" value="$(eval '\'$(var clock)\' == \'wall\' and \'$(var realtime)\' == \'true\'')"/>
@@ -68,7 +68,6 @@
       <param name="record_batch" value="$(eval '0.05 if $(var rec) else 0.0')"/>
       <param name="thread_priority" value="55"/>
       <param name="lock_memory" value="true"/>
-      <param name="cpu_affinity" value="[1]"/>
       <param name="config" value="$(eval '\'$(var config)\' or \'paper-tuned\'')"/>
       <param name="solver" value="$(var solver)"/>
     </node>
@@ -96,7 +95,6 @@
       <param name="record_batch" value="$(eval '0.05 if $(var rec) else 0.0')"/>
       <param name="thread_priority" value="55"/>
       <param name="lock_memory" value="true"/>
-      <param name="cpu_affinity" value="[1]"/>
       <param name="config" value="$(var config)"/>
     </node>
 
@@ -126,7 +124,6 @@
       <param name="exit_when_done" value="true"/>
       <param name="thread_priority" value="60"/>
       <param name="lock_memory" value="true"/>
-      <param name="cpu_affinity" value="[0]"/>
       <param name="cpu_dma_latency" value="0"/>
       <param name="publish_clock" value="$(eval '\'$(var namespace)\' == \'/\'')"/>
     </node>
