@@ -141,6 +141,12 @@ def test_a_lifecycle_service_that_stays_unmatched_gets_a_new_client(monkeypatch)
         t.start()
         assert g.get_states({"n": name}, Alive, time.monotonic() + 60) == {"n": "unconfigured"}
         assert g.rematches >= 1 and g._client(GetState, f"{name}/get_state") is not first
+        # a service that never comes: the error says what the graph shows of its node
+        with pytest.raises(O.RunError, match=r"/never_\w+/get_state \(the graph has no node /never_\w+; "
+                                             r"clients made anew: \d+\)"):
+            g.get_states({"m": f"/never_{uuid.uuid4().hex[:8]}"}, Alive, time.monotonic() + 1.0)
+        with pytest.raises(O.RunError, match=rf"{name}/change_state \(the graph shows node {name} without it; "):
+            g.transition({"n": name}, "configure", Alive, time.monotonic() + 1.0)
     finally:
         stop_spin.set()
         t.join(timeout=5)

@@ -287,7 +287,9 @@ class Graph:
                 orchestra.check_alive()
                 now = time.monotonic()
                 if now > deadline:
-                    raise RunError(f"timed out waiting for the lifecycle service {nodes[k]}/{service}")
+                    # what the graph shows tells a server that never came from endpoints that never matched
+                    raise RunError(f"timed out waiting for the lifecycle service {nodes[k]}/{service} "
+                                   f"({self._seen(nodes[k], service)}; clients made anew: {self.rematches})")
                 if now - since > REMATCH:
                     old = clients[k]
                     key = next(key for key, c in self._clients.items() if c is old)
@@ -296,6 +298,16 @@ class Graph:
                     self.rematches += 1
                     since = now
                 self.executor.spin_once(timeout_sec=0.02)
+
+    def _seen(self, fqn: str, service: str) -> str:
+        """What the graph shows of node ``fqn``'s ``service``: offered, not offered, or no such node."""
+        ns, _, name = fqn.rstrip("/").rpartition("/")
+        try:
+            offered = self.node.get_service_names_and_types_by_node(name, ns or "/")
+        except Exception:   # noqa: BLE001 - rclpy's NodeNameNonExistentError: not in the graph
+            return f"the graph has no node {fqn}"
+        has = any(n == f"{fqn.rstrip('/')}/{service}" for n, _t in offered)
+        return f"the graph shows node {fqn} {'offering' if has else 'without'} it"
 
     def get_states(self, nodes: dict, orchestra, deadline: float) -> dict:
         """{key: lifecycle state label} of the managed nodes ``nodes`` ({key: fully qualified name}),
