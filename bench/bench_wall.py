@@ -220,6 +220,12 @@ def hog(share: float, seconds: float):
     return procs
 
 
+def every_cpu() -> dict:
+    """Node parameters giving plant and controller every CPU this process may use (``noaff-*``)."""
+    cpus = sorted(os.sched_getaffinity(0))
+    return {r: {"cpu_affinity": cpus} for r in ("plant", "controller")}
+
+
 def fmt(r: dict) -> str:
     def us(v):
         return "-" if v is None else f"{v * 1e6:.0f}"
@@ -281,8 +287,7 @@ def main(argv=None) -> int:
                 time.sleep(0.5)
             params = margin if setup == "marginlong" else None
             if setup == "longnoaff":
-                cpus = sorted(os.sched_getaffinity(0))
-                params = {r: {"cpu_affinity": cpus} for r in ("plant", "controller")}
+                params = every_cpu()
             try:
                 r = one_run(long_scenario(a.seconds_long, tmp), kind, tmp, a.domain_id,
                             record_batch=setup != "longdirect", node_params=params,
@@ -308,8 +313,7 @@ def main(argv=None) -> int:
             elif setup == "pin":
                 kw["pin_cpus"] = True
             elif setup == "noaff":
-                cpus = sorted(os.sched_getaffinity(0))
-                kw["node_params"] = {r: {"cpu_affinity": cpus} for r in ("plant", "controller")}
+                kw["node_params"] = every_cpu()
             elif setup == "recfifo":
                 kw["recorder_priority"] = 40
             elif setup == "timer":
@@ -321,8 +325,7 @@ def main(argv=None) -> int:
                     kw["delay"] = a.hog_delay
                 kw["pin_cpus"] = setup == "hogpin"
                 if setup == "hognoaff":
-                    cpus = sorted(os.sched_getaffinity(0))
-                    kw["node_params"] = {r: {"cpu_affinity": cpus} for r in ("plant", "controller")}
+                    kw["node_params"] = every_cpu()
                 procs = hog(a.hog, 60.0)
                 time.sleep(0.5)
             try:
