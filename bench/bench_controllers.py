@@ -103,7 +103,40 @@ def bench_pi(meas, u_ref, repeat, **_):
     return rows
 
 
-BENCHES = {"mpc": bench_mpc, "pi": bench_pi}
+def bench_prediction(meas, u_ref, repeat, **_):
+    """The delay compensation's prediction alone (delay.DelayPredictor.predict), at delays 2 and 12,
+    on the inputs it had in closed loop at that delay (paper-tuned, DAQP), each sample stepped
+    whole (K = 1) and with a flank-crossing sample split in K = SUBSTEPS parts (the default)."""
+    from backlash_mpc.delay import SUBSTEPS, DelayPredictor
+    sc = load_scenario(SCENARIO)
+    rows = []
+    for N in (2, 12):
+        ctrl = SwitchedMPC("paper-tuned", solver="daqp", control_delay=N)
+        pred, calls = ctrl._predictor, []
+        predict = pred.predict
+
+        def spy(*z, _p=predict, _calls=calls, _pred=pred):
+            _calls.append((z, _pred.committed()))
+            return _p(*z)
+        pred.predict = spy
+        simulate(sc, "mpc", ctrl=ctrl, control_delay=N)
+        for K in (1, SUBSTEPS):
+            other = DelayPredictor(ctrl.plant_params, ctrl.tau, N, substeps=K)
+            times = []
+            for _ in range(repeat):
+                for z, ring in calls:
+                    other._ring, other._i = ring, 0
+                    t0 = time.perf_counter_ns()
+                    other.predict(*z)
+                    times.append(time.perf_counter_ns() - t0)
+            t = np.array(times) * 1e-3
+            rows.append({"controller": f"prediction N={N}", "variant": f"K={K}", "median": float(np.median(t)),
+                         "p99": float(np.percentile(t, 99)), "max": float(t.max()), "steps": len(t),
+                         "max_du_vs_daqp": float("nan"), "fallbacks": 0})
+    return rows
+
+
+BENCHES = {"mpc": bench_mpc, "pi": bench_pi, "prediction": bench_prediction}
 
 
 def main(argv=None):

@@ -25,14 +25,57 @@ def test_predictor_equals_the_reduced_model_stepped_with_numpy():
     for u in (1.5, -2.0, 4.0):
         pred.commit(u)
     assert pred.committed() == [1.5, -2.0, 4.0]
-    models = {m: design_model_zoh(p, m, SAMPLE_PERIOD) for m in ("backlash", "positive_contact", "negative_contact")}
-    for z0, T_l in (([3.0, 2.5, 0.0], -1.0), ([10.0, 9.0, 1.2 * p.alpha], 0.5), ([-5.0, -4.0, -2 * p.alpha], 2.0)):
+    K = pred.substeps
+    modes = ("backlash", "positive_contact", "negative_contact")
+    whole = {m: design_model_zoh(p, m, SAMPLE_PERIOD) for m in modes}
+    part = {m: design_model_zoh(p, m, SAMPLE_PERIOD / K) for m in modes}
+
+    def mode(z):
+        return "positive_contact" if z[2] >= p.alpha else "negative_contact" if z[2] <= -p.alpha else "backlash"
+
+    def step(models, m, z, u, T_l):
+        Ad, Bd, fd, gd = models[m]
+        return Ad @ z + Bd[:, 0] * u + fd[:, 0] * T_l + gd
+
+    crossed = 0
+    for z0, T_l in (([3.0, 2.5, 0.0], -1.0), ([10.0, 9.0, 1.2 * p.alpha], 0.5), ([-5.0, -4.0, -2 * p.alpha], 2.0),
+                    ([30.0, 10.0, 0.0], 0.0)):
         z = np.array(z0)
         for u in (1.5, -2.0, 4.0):
-            mode = "positive_contact" if z[2] >= p.alpha else "negative_contact" if z[2] <= -p.alpha else "backlash"
-            Ad, Bd, fd, gd = models[mode]
-            z = Ad @ z + Bd[:, 0] * u + fd[:, 0] * T_l + gd
+            y = step(whole, mode(z), z, u, T_l)
+            if mode(y) != mode(z):          # a flank crossed: the sample again in K parts
+                crossed += 1
+                y = z
+                for _ in range(K):
+                    y = step(part, mode(y), y, u, T_l)
+            z = y
         assert np.allclose(pred.predict(*z0, T_l), z, rtol=1e-13, atol=1e-15)
+    assert crossed >= 2                     # the refinement is exercised
+
+
+def test_a_landing_within_the_delay_converges_to_the_exact_plant_as_the_sample_is_split():
+    """Stepped whole, a sample in which the teeth land runs free all the way into the flank; split
+    in K parts, the switch is located to tau/K, and the prediction approaches the exact plant's
+    (event-located) state: in free flight from zero shaft twist and in contact the reduced model
+    is the plant, the switch instant is its only error."""
+    p = PlantParams()
+    a = p.alpha
+    for w_m, w_l, dth, us in ((15.0, 5.0, 0.3 * a, [0.5] * 4), (-4.0, 0.0, -0.6 * a, [-1.0] * 5)):
+        plant = BacklashPlant(p, np.array([w_m, w_l, dth, 0.0, dth]))
+        for u in us:
+            plant.step(u, 0.0, SAMPLE_PERIOD)
+        assert [e.kind for e in plant.events] == ["impact"] and plant.mode != "backlash"
+        x = plant.state
+        exact = np.array([x[0], x[1], x[2] - x[3]])
+        err = {}
+        for K in (1, 16, 64):
+            pred = DelayPredictor(p, SAMPLE_PERIOD, len(us), substeps=K)
+            pred.reset(us[0])
+            for u in us:
+                pred.commit(u)
+            err[K] = np.abs(np.array(pred.predict(w_m, w_l, dth, 0.0)) - exact)
+        assert np.all(err[64] < err[16]) and np.all(err[16] < err[1])
+        assert err[1][2] > 0.05 * a and err[64][2] < 1e-3 * a
 
 
 def test_predictor_matches_the_exact_plant_in_free_flight():

@@ -255,15 +255,17 @@ def _delay_code(p: PlantParams, tau: float, N: int, tab: _Tables) -> dict:
         return {"STATE_DELAY": "", "INIT_DELAY": "", "PREDICT": "", "CALL_PREDICT": "",
                 "COMMIT_DELAY": ""}
     from backlash_plant.model import design_model_zoh
+    from .delay import SUBSTEPS
     for s, mode in ((1, "positive_contact"), (0, "backlash"), (-1, "negative_contact")):
-        Ad, Bd, fd, gd = design_model_zoh(p, mode, tau)
         tag = {1: "pos", 0: "gap", -1: "neg"}[s]
-        tab.array("double", f"bm_pred_{tag}", np.column_stack([Ad, Bd[:, 0], fd[:, 0], gd]).ravel(), 6)
+        for name, h in ((f"bm_pred_{tag}", tau), (f"bm_part_{tag}", tau / SUBSTEPS)):
+            Ad, Bd, fd, gd = design_model_zoh(p, mode, h)
+            tab.array("double", name, np.column_stack([Ad, Bd[:, 0], fd[:, 0], gd]).ravel(), 6)
     return {
         "STATE_DELAY": f"    double ring[{N}];          /* committed torques u_(k-N)..u_(k-1), oldest at ring_pos */\n"
                        "    int ring_pos;\n",
         "INIT_DELAY": f"    for (i = 0; i < {N}; ++i)\n        s->ring[i] = u;\n    s->ring_pos = 0;\n",
-        "PREDICT": _PREDICT.replace("@N@", str(N)),
+        "PREDICT": _PREDICT.replace("@N@", str(N)).replace("@K@", str(SUBSTEPS)),
         "CALL_PREDICT": "    bm_predict(s, &w_m, &w_l, &dtheta, T_l);\n",
         "COMMIT_DELAY": f"    s->ring[s->ring_pos] = u;\n    s->ring_pos = (s->ring_pos + 1) % {N};\n",
     }
@@ -271,26 +273,52 @@ def _delay_code(p: PlantParams, tau: float, N: int, tab: _Tables) -> dict:
 
 _PREDICT = r"""
 /* delay.DelayPredictor: [w_m, w_l, dtheta] N samples ahead under the committed torques, T_l held,
- * each step with the reduced model of its mode (contact at or beyond +-alpha). */
+ * each step with the reduced model of its mode (contact at or beyond +-alpha); a sample in which
+ * dtheta crosses a flank again in K parts, each in the mode its start is in. */
+static const double *bm_mode(double z2, const double *pos, const double *gap, const double *neg)
+{
+    return z2 >= BACKLASH_MPC_ALPHA ? pos : z2 <= -BACKLASH_MPC_ALPHA ? neg : gap;
+}
+
+static void bm_pred_step(const double *M, double *z, double u, double T_l)
+{
+    double y0 = M[0] * z[0] + M[1] * z[1] + M[2] * z[2] + M[3] * u + M[4] * T_l + M[5];
+    double y1 = M[6] * z[0] + M[7] * z[1] + M[8] * z[2] + M[9] * u + M[10] * T_l + M[11];
+    double y2 = M[12] * z[0] + M[13] * z[1] + M[14] * z[2] + M[15] * u + M[16] * T_l + M[17];
+    z[0] = y0;
+    z[1] = y1;
+    z[2] = y2;
+}
+
 static void bm_predict(const backlash_mpc_state *s, double *w_m, double *w_l, double *dtheta,
                        double T_l)
 {
-    double z0 = *w_m, z1 = *w_l, z2 = *dtheta, y0, y1, y2;
-    int j;
+    double z[3], y[3];
+    int j, i;
+    z[0] = *w_m;
+    z[1] = *w_l;
+    z[2] = *dtheta;
     for (j = 0; j < @N@; ++j) {
         double u = s->ring[(s->ring_pos + j) % @N@];
-        const double *M = z2 >= BACKLASH_MPC_ALPHA ? bm_pred_pos
-                          : z2 <= -BACKLASH_MPC_ALPHA ? bm_pred_neg : bm_pred_gap;
-        y0 = M[0] * z0 + M[1] * z1 + M[2] * z2 + M[3] * u + M[4] * T_l + M[5];
-        y1 = M[6] * z0 + M[7] * z1 + M[8] * z2 + M[9] * u + M[10] * T_l + M[11];
-        y2 = M[12] * z0 + M[13] * z1 + M[14] * z2 + M[15] * u + M[16] * T_l + M[17];
-        z0 = y0;
-        z1 = y1;
-        z2 = y2;
+        const double *M = bm_mode(z[2], bm_pred_pos, bm_pred_gap, bm_pred_neg);
+        y[0] = z[0];
+        y[1] = z[1];
+        y[2] = z[2];
+        bm_pred_step(M, y, u, T_l);
+        if (@K@ > 1 && bm_mode(y[2], bm_pred_pos, bm_pred_gap, bm_pred_neg) != M) {
+            y[0] = z[0];      /* a flank crossed within this sample: step it again in K parts */
+            y[1] = z[1];
+            y[2] = z[2];
+            for (i = 0; i < @K@; ++i)
+                bm_pred_step(bm_mode(y[2], bm_part_pos, bm_part_gap, bm_part_neg), y, u, T_l);
+        }
+        z[0] = y[0];
+        z[1] = y[1];
+        z[2] = y[2];
     }
-    *w_m = z0;
-    *w_l = z1;
-    *dtheta = z2;
+    *w_m = z[0];
+    *w_l = z[1];
+    *dtheta = z[2];
 }
 """
 
