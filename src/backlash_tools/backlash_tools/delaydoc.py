@@ -21,7 +21,7 @@ HEADING = "## Computational delay (beyond the paper)"
 SCENARIOS = ("paper_fig3", "paper_fig3_steady")
 DELAYS = (0, 1, 2)
 #: the longer delays of the compensated MPC alone: the deadline a host that stalls needs
-LONG_DELAYS = (3, 4, 6, 8, 9, 10, 12, 16)
+LONG_DELAYS = (3, 4, 6, 8, 10, 12, 13, 14, 16)
 #: (label, controller, compensate) of each row set
 SETUPS = (("MPC paper-tuned, compensated", "mpc", True), ("MPC paper-tuned, not compensated", "mpc", False),
           ("PI conditional_integration", "pi", True))
@@ -43,7 +43,10 @@ def measure() -> dict:
                 res = simulate(sc, kind, ctrl=ctrl, control_delay=n)
                 out[(name, label, n)] = compute_metrics(res.trace())
         for n in LONG_DELAYS:
-            out[(name, SETUPS[0][0], n)] = compute_metrics(simulate(sc, "mpc", control_delay=n).trace())
+            res = simulate(sc, "mpc", control_delay=n)
+            m = out[(name, SETUPS[0][0], n)] = compute_metrics(res.trace())
+            impacts = [e for e in res.events if e.kind == "impact"]
+            m["hardest_impact_time"] = max(impacts, key=lambda e: e.relative_speed).time if impacts else None
     return out
 
 
@@ -76,6 +79,7 @@ def _ms(v):
 
 
 def section(results: dict | None = None) -> str:
+    from backlash_mpc.delay import SUBSTEPS
     r = measure() if results is None else results
     lines = [HEADING, "",
              "(Not written by `make results`, which keeps it: `python -m backlash_tools.delaydoc --update "
@@ -83,7 +87,9 @@ def section(results: dict | None = None) -> str:
              "t_k: with a computational delay of N samples it acts over [t_{k+N}, t_{k+N+1}) "
              "(`control_delay`, `backlash sim/run --control-delay N`; the wall-clock loop runs with N = 2 by "
              "default, docs/BENCHMARKS.md). The MPC compensates it by predicting the state N samples ahead "
-             "with its design model and the N torques already committed (`backlash_mpc/delay.py`); *not "
+             "with its design model and the N torques already committed (`backlash_mpc/delay.py`: each "
+             "sample in the mode of Fig. 2 its start is in, a sample in which the teeth land or leave split "
+             f"in {SUBSTEPS} parts); *not "
              "compensated* is the same MPC controlling the measured state as if there were no delay. The PI "
              "uses the delayed command as it is. Offline runs at 4 kHz, exact plant; the nodes give the same "
              "numbers in lockstep (tested bit for bit).", ""]
@@ -127,9 +133,26 @@ def section(results: dict | None = None) -> str:
             f"{r[(name, SETUPS[0][0], n)]['rebounds']}, {r[(name, SETUPS[0][0], n)]['max_impact_speed']:.3f}"
             for name in SCENARIOS) + " |")
     n = longest(r)
-    lines += ["", f"The claims hold on both scenarios up to a delay of {n} samples ({n * 0.25:g} ms); beyond, the "
-              "landings get harder, on `paper_fig3_steady` first.", ""]
+    lines += ["", f"The claims hold on both scenarios up to a delay of {n} samples ({n * 0.25:g} ms)."]
+    after = [d for d in sorted(LONG_DELAYS) if d > n]
+    if after:
+        d = after[0]
+        when = {name: r[(name, SETUPS[0][0], d)].get("hardest_impact_time") for name in SCENARIOS}
+        lines[-1] += (f" At {d} the hardest landing is at " + ", ".join(
+            f"{_ms(t)} ms on `{name}`" for name, t in when.items())
+            + f" (the load step is at {_ms(_load_step())} ms). The prediction holds T_l at its value at t_k "
+            "over the delay: a load step within the delay is a disturbance it cannot foresee, and the longer "
+            "the delay, the later the torque that answers it acts (told T_l ahead, the same prediction keeps "
+            "the claims at 13 and 14 on both scenarios: tests/test_delaydoc.py). Before the prediction split "
+            "the samples in which the teeth land or leave, the claims held up to 8 samples only.")
+    lines.append("")
     return "\n".join(lines)
+
+
+def _load_step() -> float:
+    """The time of the paper scenario's load step [s]."""
+    from backlash_common.scenario import load_scenario
+    return load_scenario(SCENARIOS[0]).load_torque.change_times()[0]
 
 
 def update(page: str, text: str) -> str:
