@@ -15,7 +15,8 @@ Each run reports, from the nodes' own counters (``backlash_tools.deadlines``) an
 * the paper's claims (rebounds, max impact speed) and *= sim*: the samples up to which the bag equals
   ``backlash sim --control-delay N`` bit for bit (all of them when no deadline changed the torque).
 
-Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog):
+Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog; ``--scenario
+paper_fig3_steady`` runs every one on that scenario instead of paper_fig3):
 
     paper-pi, paper-mpc       paper_fig3 (0.4 s), defaults: delay 2, real-time scheduling
     delay1-pi, delay1-mpc     the same with --control-delay 1
@@ -96,10 +97,11 @@ while time.monotonic() < t_end:
 """
 
 
-def long_scenario(seconds: float, tmp: Path) -> Path:
-    """The paper's profile (reversal at 75 ms, load step at 200 ms), then held, ``seconds`` long."""
-    data = yaml.safe_load((REPO / "scenarios" / "paper_fig3.yaml").read_text())
-    data["name"] = f"paper_fig3_{seconds:g}s"
+def long_scenario(seconds: float, tmp: Path, base: str = "paper_fig3") -> Path:
+    """The profile of scenario ``base`` (the paper's: reversal at 75 ms, load step at 200 ms), then
+    held, ``seconds`` long."""
+    data = yaml.safe_load((REPO / "scenarios" / f"{base}.yaml").read_text())
+    data["name"] = f"{base}_{seconds:g}s"
     data["duration"] = float(seconds)
     data.pop("description", None)
     p = tmp / "long.yaml"
@@ -256,6 +258,8 @@ def main(argv=None) -> int:
     ap.add_argument("--hog", type=float, default=0.2, help="share of each CPU the hog takes (hog-* runs)")
     ap.add_argument("--hog-delay", type=int, default=12,
                     help="hogdelay-* runs: the control delay [samples] (default 12: a deadline of 3 ms, past a 2 ms burst)")
+    ap.add_argument("--scenario", default="paper_fig3", choices=("paper_fig3", "paper_fig3_steady"),
+                    help="the scenario of every run (long runs: its profile, then held); default paper_fig3")
     ap.add_argument("--domain-id", type=int, default=int(os.environ.get("BENCH_DOMAIN_ID", "90")))
     ap.add_argument("--wait-load", type=float, default=None, metavar="L",
                     help="before each run wait (at most --wait-max s) until the 1-minute load average is below L")
@@ -268,7 +272,7 @@ def main(argv=None) -> int:
           "(bench/hostspeed.py)", flush=True, file=sys.stderr if a.json else sys.stdout)
     tmp = Path(scratch("bench-wall-"))
     margin = {"plant": {"wake_margin": a.wake_margin}}         # margin-*, marginlong-*
-    paper = REPO / "scenarios" / "paper_fig3.yaml"
+    paper = REPO / "scenarios" / f"{a.scenario}.yaml"
     rows = []
     # the set-ups alternate (A B A B, not A A B B): this host's speed drifts within minutes
     for name in [n for _ in range(a.repeat) for n in a.runs.split(",")]:
@@ -289,7 +293,7 @@ def main(argv=None) -> int:
             if setup == "longnoaff":
                 params = every_cpu()
             try:
-                r = one_run(long_scenario(a.seconds_long, tmp), kind, tmp, a.domain_id,
+                r = one_run(long_scenario(a.seconds_long, tmp, a.scenario), kind, tmp, a.domain_id,
                             record_batch=setup != "longdirect", node_params=params,
                             delay=a.hog_delay if setup == "longhog" else None, pin_cpus=setup == "longpin")
             finally:
