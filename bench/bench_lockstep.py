@@ -1,6 +1,7 @@
 """Lockstep throughput on the sim clock: steps per second of plant + controller (+ profile).
 
-Set-ups, each for PI and MPC (DAQP):
+Set-ups, each for PI and MPC (DAQP; ``--controllers mpc:explicit_c`` the MPC with another solver,
+in the processes set-ups):
 
 * ``one-process``: plant, controller and profile nodes in this process on one EventsExecutor;
 * ``processes``: each node its own process (``backlash run``'s orchestration), without the
@@ -113,13 +114,14 @@ def processes(path: Path, kind: str, domain: int, record: bool, tmp: Path, pin: 
               receive: str = "executor", record_batch: bool = True, realtime: bool = True) -> dict:
     from backlash_tools.run import run
     from backlash_common.scenario import load_scenario
-    out = tmp / f"bag_{kind}_{time.monotonic_ns()}"
+    ctrl, _, solver = kind.partition(":")          # mpc:explicit_c: the MPC with that solver
+    out = tmp / f"bag_{ctrl}_{time.monotonic_ns()}"
     np_ = {r: {"receive": receive} for r in ("plant", "controller")}
-    facts = run(load_scenario(path), kind, out, domain_id=domain, record=record, pin_cpus=pin, node_params=np_,
-                record_batch=record_batch, realtime=realtime)
+    facts = run(load_scenario(path), ctrl, out, domain_id=domain, record=record, pin_cpus=pin, node_params=np_,
+                record_batch=record_batch, realtime=realtime, solver=solver or None)
     import shutil
     shutil.rmtree(out, ignore_errors=True)
-    return figures(facts["stats"]["plant"], facts["stats"][kind])
+    return figures(facts["stats"]["plant"], facts["stats"][ctrl])
 
 
 def pingpong(steps: int, domain: int, mode: str, tmp: Path, pin: bool = False) -> dict:
@@ -182,7 +184,8 @@ def main(argv=None) -> int:
     ap.add_argument("--domain-id", type=int, default=int(os.environ.get("BENCH_DOMAIN_ID", "79")))
     ap.add_argument("--only", default=None, help="comma-separated set-ups: one, proc, exe, pin, rec, recpin, recdirect "
                     "(floor: the floor only; it is measured in every run)")
-    ap.add_argument("--controllers", default="pi,mpc")
+    ap.add_argument("--controllers", default="pi,mpc",
+                    help="comma-separated: pi, mpc (DAQP), mpc:SOLVER (e.g. mpc:explicit_c; not with one-process)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--no-latency", action="store_true", help="no PM QoS CPU latency request (idle CPUs may halt)")
     ap.add_argument("--fifo", type=int, default=0, metavar="PRIO",
@@ -221,7 +224,7 @@ def main(argv=None) -> int:
     if pinned and 0 in os.sched_getaffinity(0) and 1 in os.sched_getaffinity(0):
         todo.append(("-", "pinned", "floor: ping-pong, executor, pinned CPUs"))
     todo += [(kind, key, label) for kind in a.controllers.split(",") for label, key in setups
-             if not a.only or key in a.only.split(",")]
+             if (not a.only or key in a.only.split(",")) and not (key == "one" and ":" in kind)]
     runs = {t: [] for t in todo}
     for _ in range(a.repeat):
         for t in todo:
