@@ -145,11 +145,74 @@ def test_a_lifecycle_service_that_stays_unmatched_gets_a_new_client(monkeypatch)
         with pytest.raises(O.RunError, match=r"/never_\w+/get_state \(the graph has no node /never_\w+; "
                                              r"clients made anew: \d+\)"):
             g.get_states({"m": f"/never_{uuid.uuid4().hex[:8]}"}, Alive, time.monotonic() + 1.0)
-        with pytest.raises(O.RunError, match=rf"{name}/change_state \(the graph shows node {name} without it; "):
+        with pytest.raises(O.RunError, match=rf"{name}/change_state \(the graph shows node {name} without it: "
+                                             r"request readers 0 \(0 of the node\), reply writers 0 \(0\); "):
             g.transition({"n": name}, "configure", Alive, time.monotonic() + 1.0)
     finally:
         stop_spin.set()
         t.join(timeout=5)
         g.close()
+        server.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_a_service_whose_readiness_check_stays_false_is_asked_once_the_graph_shows_its_node_serving_it(monkeypatch):
+    """Other endpoints on the same service (a node of that name left in a process that lives on:
+    seen in this suite, request readers 2 against reply writers 1) keep the middleware's readiness
+    check false for good. Once the graph shows the node's own request reader and reply writer,
+    Graph asks anyway (callers resend until answered): after REMATCH s, or at once when other
+    endpoints are there; and it does not wait for that client again."""
+    import threading
+
+    import rclpy
+    from lifecycle_msgs.msg import State
+    from lifecycle_msgs.srv import GetState
+    from rclpy.client import Client
+
+    import backlash_tools.orchestration as O
+    monkeypatch.setattr(O, "REMATCH", 0.3)
+    monkeypatch.setattr(Client, "service_is_ready", lambda self: False)   # the check, defeated
+    name = f"/zombie_{uuid.uuid4().hex[:8]}"
+
+    class Alive:
+        @staticmethod
+        def check_alive():
+            pass
+    g = Graph(domain_id())
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id())
+    server = rclpy.create_node(name[1:], context=ctx)
+    server.create_service(GetState, f"{name}/get_state",
+                          lambda req, resp: setattr(resp, "current_state", State(label="inactive")) or resp)
+    stop_spin = threading.Event()
+    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    ex.add_node(server)
+
+    def serve():
+        while not stop_spin.is_set():
+            ex.spin_once(timeout_sec=0.05)
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    other = None
+    try:
+        assert g.get_states({"n": name}, Alive, time.monotonic() + 60) == {"n": "inactive"}
+        assert g.unready == [f"{name}/get_state"]
+        assert g.get_states({"n": name}, Alive, time.monotonic() + 60) == {"n": "inactive"}
+        assert g.unready == [f"{name}/get_state"]           # not waited for again
+        # a server of another node on the same service: asked at once, before REMATCH
+        monkeypatch.setattr(O, "REMATCH", 1e6)
+        other = rclpy.create_node(f"other_{uuid.uuid4().hex[:8]}", context=ctx)
+        other.create_service(GetState, f"{name}/change_state", lambda req, resp: resp)
+        server.create_service(GetState, f"{name}/change_state",
+                              lambda req, resp: setattr(resp, "current_state", State(label="active")) or resp)
+        clients = {"n": g._client(GetState, f"{name}/change_state")}
+        g._ready(clients, {"n": name}, "change_state", Alive, time.monotonic() + 60)
+        assert g.unready[-1] == f"{name}/change_state" and g.rematches == 0
+    finally:
+        stop_spin.set()
+        t.join(timeout=5)
+        g.close()
+        if other is not None:
+            other.destroy_node()
         server.destroy_node()
         rclpy.try_shutdown(context=ctx)

@@ -270,6 +270,8 @@ class Graph:
         self.executor.add_node(self.node)
         self._clients = {}
         self.rematches = 0              # clients made anew by _ready
+        self.unready = []               # services asked without the middleware's readiness (_ready)
+        self._as_is = set()             # their clients
 
     def _client(self, srv_type, name: str):
         key = (srv_type.__name__, name)
@@ -280,16 +282,26 @@ class Graph:
     def _ready(self, clients: dict, nodes: dict, service: str, orchestra, deadline: float) -> None:
         """Wait until every client of ``clients`` has matched its service; a client that has not
         within :data:`REMATCH` s is replaced in ``clients`` by a new one (new endpoints, announced
-        afresh: once here a service stayed unmatched for the whole 120 s of a run's deadline)."""
+        afresh). A client is used without the middleware's readiness once the graph shows the
+        node's own request reader and reply writer and either other endpoints on the same service
+        (of a node of that name left in a process that lives on, seen in the test suite: request
+        readers 3 against reply writers 2; the check wants as many of each in the whole graph, so
+        it stays false for good) or REMATCH s gone by; the callers resend a request until it is
+        answered. Such a client is not waited for again."""
         for k in list(clients):
             since = time.monotonic()
-            while not clients[k].service_is_ready():
+            while clients[k] not in self._as_is and not clients[k].service_is_ready():
                 orchestra.check_alive()
                 now = time.monotonic()
                 if now > deadline:
                     # what the graph shows tells a server that never came from endpoints that never matched
                     raise RunError(f"timed out waiting for the lifecycle service {nodes[k]}/{service} "
                                    f"({self._seen(nodes[k], service)}; clients made anew: {self.rematches})")
+                r, w, mr, mw = self._endpoints(nodes[k], service)
+                if mr >= 1 and mw >= 1 and (r > mr or w > mw or now - since > REMATCH):
+                    self._as_is.add(clients[k])
+                    self.unready.append(f"{nodes[k]}/{service}")
+                    break
                 if now - since > REMATCH:
                     old = clients[k]
                     key = next(key for key, c in self._clients.items() if c is old)
@@ -299,15 +311,30 @@ class Graph:
                     since = now
                 self.executor.spin_once(timeout_sec=0.02)
 
+    def _endpoints(self, fqn: str, service: str) -> tuple[int, int, int, int]:
+        """(request readers, reply writers, of them node ``fqn``'s readers, its writers) that the
+        graph shows of ``service`` of node ``fqn`` (its DDS topics rq<name>Request, rr<name>Reply)."""
+        ns, _, name = fqn.rstrip("/").rpartition("/")
+        srv = f"{fqn.rstrip('/')}/{service}"
+        readers = self.node.get_subscriptions_info_by_topic(f"rq{srv}Request", no_mangle=True)
+        writers = self.node.get_publishers_info_by_topic(f"rr{srv}Reply", no_mangle=True)
+
+        def mine(infos):
+            return sum(1 for i in infos if i.node_name == name and i.node_namespace == (ns or "/"))
+        return len(readers), len(writers), mine(readers), mine(writers)
+
     def _seen(self, fqn: str, service: str) -> str:
-        """What the graph shows of node ``fqn``'s ``service``: offered, not offered, or no such node."""
+        """What the graph shows of node ``fqn``'s ``service``: offered, not offered, or no such node,
+        and the service's endpoints."""
         ns, _, name = fqn.rstrip("/").rpartition("/")
         try:
             offered = self.node.get_service_names_and_types_by_node(name, ns or "/")
         except Exception:   # noqa: BLE001 - rclpy's NodeNameNonExistentError: not in the graph
             return f"the graph has no node {fqn}"
         has = any(n == f"{fqn.rstrip('/')}/{service}" for n, _t in offered)
-        return f"the graph shows node {fqn} {'offering' if has else 'without'} it"
+        r, w, mr, mw = self._endpoints(fqn, service)
+        return (f"the graph shows node {fqn} {'offering' if has else 'without'} it: request readers "
+                f"{r} ({mr} of the node), reply writers {w} ({mw})")
 
     def get_states(self, nodes: dict, orchestra, deadline: float) -> dict:
         """{key: lifecycle state label} of the managed nodes ``nodes`` ({key: fully qualified name}),
