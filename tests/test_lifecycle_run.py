@@ -5,6 +5,7 @@ sample; a node that fails to configure ends the run with its one-line reason, no
 no process left)."""
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
@@ -103,57 +104,73 @@ def test_run_ends_with_the_reason_of_a_node_that_fails_to_configure(tmp_path):
     assert not stack_processes(marker)
 
 
-def test_a_lifecycle_service_that_stays_unmatched_gets_a_new_client(monkeypatch):
-    """Graph makes a lifecycle service's client anew once it has stayed unmatched for REMATCH s
-    (here shortened), and the new client is the one asked: the service, served only after the
-    first client was made, answers through it."""
+class _Alive:                               # what Graph asks of an orchestra
+    @staticmethod
+    def check_alive():
+        pass
+
+
+@contextlib.contextmanager
+def _graph_and_server(name: str, setup):
+    """A Graph, and a node ``name`` in a context of its own, spun in a thread that first calls
+    ``setup(server)`` (which creates its services); all torn down at exit."""
     import threading
 
     import rclpy
-    from lifecycle_msgs.msg import State
-    from lifecycle_msgs.srv import GetState
-
-    import backlash_tools.orchestration as O
-    monkeypatch.setattr(O, "REMATCH", 0.3)
-    name = f"/rematch_{uuid.uuid4().hex[:8]}"
-
-    class Alive:
-        @staticmethod
-        def check_alive():
-            pass
     g = Graph(domain_id())
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain_id())
     server = rclpy.create_node(name[1:], context=ctx)
     stop_spin = threading.Event()
-    try:
-        first = g._client(GetState, f"{name}/get_state")
 
-        def serve():
-            time.sleep(1.0)                   # the service appears after the first client gave up
-            server.create_service(GetState, f"{name}/get_state",
-                                  lambda req, resp: setattr(resp, "current_state", State(label="unconfigured")) or resp)
-            ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
-            ex.add_node(server)
-            while not stop_spin.is_set():
-                ex.spin_once(timeout_sec=0.05)
-        t = threading.Thread(target=serve, daemon=True)
+    def serve():
+        setup(server)
+        ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+        ex.add_node(server)
+        while not stop_spin.is_set():
+            ex.spin_once(timeout_sec=0.05)
+    t = threading.Thread(target=serve, daemon=True)
+    try:
         t.start()
-        assert g.get_states({"n": name}, Alive, time.monotonic() + 60) == {"n": "unconfigured"}
-        assert g.rematches >= 1 and g._client(GetState, f"{name}/get_state") is not first
-        # a service that never comes: the error says what the graph shows of its node
-        with pytest.raises(O.RunError, match=r"/never_\w+/get_state \(the graph has no node /never_\w+; "
-                                             r"clients made anew: \d+\)"):
-            g.get_states({"m": f"/never_{uuid.uuid4().hex[:8]}"}, Alive, time.monotonic() + 1.0)
-        with pytest.raises(O.RunError, match=rf"{name}/change_state \(the graph shows node {name} without it: "
-                                             r"request readers 0 \(0 of the node\), reply writers 0 \(0\); "):
-            g.transition({"n": name}, "configure", Alive, time.monotonic() + 1.0)
+        yield g, ctx, server
     finally:
         stop_spin.set()
         t.join(timeout=5)
         g.close()
         server.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+def _state_service(label: str):
+    """A GetState handler answering ``label``."""
+    from lifecycle_msgs.msg import State
+    return lambda req, resp: setattr(resp, "current_state", State(label=label)) or resp
+
+
+def test_a_lifecycle_service_that_stays_unmatched_gets_a_new_client(monkeypatch):
+    """Graph makes a lifecycle service's client anew once it has stayed unmatched for REMATCH s
+    (here shortened), and the new client is the one asked: the service, served only after the
+    first client was made, answers through it."""
+    from lifecycle_msgs.srv import GetState
+
+    import backlash_tools.orchestration as O
+    monkeypatch.setattr(O, "REMATCH", 0.3)
+    name = f"/rematch_{uuid.uuid4().hex[:8]}"
+
+    def late(server):
+        time.sleep(1.0)                       # the service appears after the first client gave up
+        server.create_service(GetState, f"{name}/get_state", _state_service("unconfigured"))
+    with _graph_and_server(name, late) as (g, _ctx, _server):
+        first = g._client(GetState, f"{name}/get_state")
+        assert g.get_states({"n": name}, _Alive, time.monotonic() + 60) == {"n": "unconfigured"}
+        assert g.rematches >= 1 and g._client(GetState, f"{name}/get_state") is not first
+        # a service that never comes: the error says what the graph shows of its node
+        with pytest.raises(O.RunError, match=r"/never_\w+/get_state \(the graph has no node /never_\w+; "
+                                             r"clients made anew: \d+\)"):
+            g.get_states({"m": f"/never_{uuid.uuid4().hex[:8]}"}, _Alive, time.monotonic() + 1.0)
+        with pytest.raises(O.RunError, match=rf"{name}/change_state \(the graph shows node {name} without it: "
+                                             r"request readers 0 \(0 of the node\), reply writers 0 \(0\); "):
+            g.transition({"n": name}, "configure", _Alive, time.monotonic() + 1.0)
 
 
 def test_a_service_whose_readiness_check_stays_false_is_asked_once_the_graph_shows_its_node_serving_it(monkeypatch):
@@ -162,10 +179,7 @@ def test_a_service_whose_readiness_check_stays_false_is_asked_once_the_graph_sho
     check false for good. Once the graph shows the node's own request reader and reply writer,
     Graph asks anyway (callers resend until answered): after REMATCH s, or at once when other
     endpoints are there; and it does not wait for that client again."""
-    import threading
-
     import rclpy
-    from lifecycle_msgs.msg import State
     from lifecycle_msgs.srv import GetState
     from rclpy.client import Client
 
@@ -174,45 +188,21 @@ def test_a_service_whose_readiness_check_stays_false_is_asked_once_the_graph_sho
     monkeypatch.setattr(Client, "service_is_ready", lambda self: False)   # the check, defeated
     name = f"/zombie_{uuid.uuid4().hex[:8]}"
 
-    class Alive:
-        @staticmethod
-        def check_alive():
-            pass
-    g = Graph(domain_id())
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain_id())
-    server = rclpy.create_node(name[1:], context=ctx)
-    server.create_service(GetState, f"{name}/get_state",
-                          lambda req, resp: setattr(resp, "current_state", State(label="inactive")) or resp)
-    stop_spin = threading.Event()
-    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
-    ex.add_node(server)
-
-    def serve():
-        while not stop_spin.is_set():
-            ex.spin_once(timeout_sec=0.05)
-    t = threading.Thread(target=serve, daemon=True)
-    t.start()
-    other = None
-    try:
-        assert g.get_states({"n": name}, Alive, time.monotonic() + 60) == {"n": "inactive"}
+    def serving(server):
+        server.create_service(GetState, f"{name}/get_state", _state_service("inactive"))
+    with _graph_and_server(name, serving) as (g, ctx, server):
+        assert g.get_states({"n": name}, _Alive, time.monotonic() + 60) == {"n": "inactive"}
         assert g.unready == [f"{name}/get_state"]
-        assert g.get_states({"n": name}, Alive, time.monotonic() + 60) == {"n": "inactive"}
+        assert g.get_states({"n": name}, _Alive, time.monotonic() + 60) == {"n": "inactive"}
         assert g.unready == [f"{name}/get_state"]           # not waited for again
         # a server of another node on the same service: asked at once, before REMATCH
         monkeypatch.setattr(O, "REMATCH", 1e6)
         other = rclpy.create_node(f"other_{uuid.uuid4().hex[:8]}", context=ctx)
-        other.create_service(GetState, f"{name}/change_state", lambda req, resp: resp)
-        server.create_service(GetState, f"{name}/change_state",
-                              lambda req, resp: setattr(resp, "current_state", State(label="active")) or resp)
-        clients = {"n": g._client(GetState, f"{name}/change_state")}
-        g._ready(clients, {"n": name}, "change_state", Alive, time.monotonic() + 60)
-        assert g.unready[-1] == f"{name}/change_state" and g.rematches == 0
-    finally:
-        stop_spin.set()
-        t.join(timeout=5)
-        g.close()
-        if other is not None:
+        try:
+            other.create_service(GetState, f"{name}/change_state", _state_service("active"))
+            server.create_service(GetState, f"{name}/change_state", _state_service("active"))
+            clients = {"n": g._client(GetState, f"{name}/change_state")}
+            g._ready(clients, {"n": name}, "change_state", _Alive, time.monotonic() + 60)
+            assert g.unready[-1] == f"{name}/change_state" and g.rematches == 0
+        finally:
             other.destroy_node()
-        server.destroy_node()
-        rclpy.try_shutdown(context=ctx)
