@@ -270,8 +270,7 @@ class Graph:
         self.executor.add_node(self.node)
         self._clients = {}
         self.rematches = 0              # clients made anew by _ready
-        self.unready = []               # services asked without the middleware's readiness (_ready)
-        self._as_is = set()             # their clients
+        self._as_is = []                # clients used without the middleware's readiness (_ready)
 
     def _client(self, srv_type, name: str):
         key = (srv_type.__name__, name)
@@ -299,8 +298,7 @@ class Graph:
                                    f"({self._seen(nodes[k], service)}; clients made anew: {self.rematches})")
                 r, w, mr, mw = self._endpoints(nodes[k], service)
                 if mr >= 1 and mw >= 1 and (r > mr or w > mw or now - since > REMATCH):
-                    self._as_is.add(clients[k])
-                    self.unready.append(f"{nodes[k]}/{service}")
+                    self._as_is.append(clients[k])
                     break
                 if now - since > REMATCH:
                     old = clients[k]
@@ -310,6 +308,11 @@ class Graph:
                     self.rematches += 1
                     since = now
                 self.executor.spin_once(timeout_sec=0.02)
+
+    @property
+    def unready(self) -> list:
+        """The services asked without the middleware's readiness (:meth:`_ready`), in that order."""
+        return [c.srv_name for c in self._as_is]
 
     def _endpoints(self, fqn: str, service: str) -> tuple[int, int, int, int]:
         """(request readers, reply writers, of them node ``fqn``'s readers, its writers) that the
