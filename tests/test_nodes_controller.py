@@ -277,6 +277,33 @@ def test_sample_0_waits_for_the_readers_of_the_commands(harness):
     assert h.spin_until(lambda: len(got.msgs[N.MOTOR_TORQUE_COMMAND]) == 2, 5) and node.n["start_waits"] == waits
 
 
+def test_sample_0_waits_for_the_recorder_of_the_batches(harness):
+    """wait_for_recorder: with record_batch sample 0 is answered only once the controller's
+    record_batch writer has matched that many readers (the plant resends it until then): a batch
+    history no reader matched would leave with the process. Own namespace, as above."""
+    import os
+    from backlash_msgs.msg import RecordBatch
+    h = harness
+    N = T.names(f"/wfr_{os.getpid()}")
+    n = h.client("wfr_client")
+    js = n.create_publisher(JointState, N.JOINT_STATES, T.qos(N.JOINT_STATES))
+    got = Collector(n, [N.MOTOR_TORQUE_COMMAND])
+    node = h.add(PINode(context=h.ctx, namespace=N.namespace, parameter_overrides=params(
+        record_batch=0.05, wait_for_recorder=1)))
+    assert h.spin_until(lambda: js.get_subscription_count() >= 1 and got.matched(), 10)
+
+    def state(k):
+        js.publish(T.joint_states(k * PNS, [0.0, 0.0, 0.0, 0.0, 0.0], 0.0, 0.0))
+    for _ in range(3):
+        state(0)
+        h.spin_for(0.05)
+    assert got.msgs[N.MOTOR_TORQUE_COMMAND] == [] and node.n["start_waits"] >= 1 and node.n["samples"] == 0
+    n.create_subscription(RecordBatch, N.RECORD_BATCH, lambda _m: None, T.qos(N.RECORD_BATCH), raw=True)
+    assert h.spin_until(lambda: node.tap.publisher.get_subscription_count() >= 1, 10)
+    state(0)
+    assert h.spin_until(lambda: len(got.msgs[N.MOTOR_TORQUE_COMMAND]) == 1, 5) and node.n["samples"] == 1
+
+
 def test_the_sim_clock_summary_follows_simulated_time(harness):
     """On the sim clock the /diagnostics summary comes every diagnostics_period of simulated time
     (the sample stamps): none while no sample comes however long that takes, then one per period

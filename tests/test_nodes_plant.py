@@ -92,6 +92,32 @@ def test_standalone_defaults_steps_once_per_command(harness):
     assert plant.k == 40 and not plant.done
 
 
+def test_sample_0_waits_for_the_recorder_of_its_batches(harness):
+    """wait_for_recorder: with record_batch the plant publishes sample 0 only once its record_batch
+    writer has matched that many readers. Batches are transient-local, but a history no reader
+    matched leaves with the process (a 240-step run under load once left a bag without one of the
+    plant's entries; the graph shows a reader before it has matched every writer). In a
+    namespace of its own (a reader of a dead process matches until its DDS lease expires)."""
+    import os
+    from backlash_msgs.msg import RecordBatch
+    from backlash_common.record_batch import decode
+    h = harness
+    N = T.names(f"/wfr_{os.getpid()}")
+    n = h.client("wfr_plant_client")
+    got = Collector(n, [N.JOINT_STATES])
+    plant = h.add(PlantNode(context=h.ctx, namespace=N.namespace, parameter_overrides=params(
+        record_batch=0.05, wait_for_recorder=1)))
+    assert h.spin_until(lambda: got.matched(), 10)
+    h.spin_for(0.5)
+    assert got.msgs[N.JOINT_STATES] == [] and not plant.started
+    batches = []
+    n.create_subscription(RecordBatch, N.RECORD_BATCH, batches.append, T.qos(N.RECORD_BATCH), raw=True)
+    assert h.spin_until(lambda: got.distinct(N.JOINT_STATES) == 1, 10) and plant.started
+    assert plant.tap.publisher.get_subscription_count() >= 1
+    # sample 0 reaches the reader of the batches too, as the entry it is
+    assert h.spin_until(lambda: any(t == N.JOINT_STATES for b in batches for t, _, _ in decode(b).entries()), 10)
+
+
 def test_sim_watchdog_holds_then_zero_torque(harness):
     h = harness
     c = Client(h)

@@ -107,6 +107,7 @@ COMMON_PARAMS = (
       choices=TRIGGERS),
     N.RECEIVE,
     N.RECORD_BATCH,
+    N.WAIT_FOR_RECORDER,
     P("max_jump", SS.MAX_JUMP, "a /joint_states sample up to this far ahead of the latest one continues the "
       "stream (wall clock: skipped samples); farther ahead it is refused as a stray (counted) unless "
       "stream_confirm samples in a row continue it (docs/INTERFACES.md, \"The sample stream\")",
@@ -277,7 +278,7 @@ class ControllerNode(Refusals, ManagedNode):
         self.pub_state = self.create_lifecycle_publisher(ControllerState, R.CONTROLLER_STATE, T.qos(R.CONTROLLER_STATE))
         self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, R.DIAGNOSTICS, T.qos(R.DIAGNOSTICS))
         # record_batch: the per-sample topics also go to the recorder in batches
-        self.tap = self.record_tap(p["record_batch"])
+        self.tap = self.record_tap(p["record_batch"], p["wait_for_recorder"])
         if self.tap is not None:
             self.pub_cmd, self.pub_state = self.tap.wrap(self.pub_cmd), self.tap.wrap(self.pub_state)
         self.pub_est = self.sub_horizon = None
@@ -440,12 +441,13 @@ class ControllerNode(Refusals, ManagedNode):
             self.latest = (s, *y)
 
     def _readers_matched(self) -> bool:
-        """Have /motor_torque_command and /controller_state the readers the run waits for (matched
-        by this node's writers: a reader the graph shows may not be matched yet, and a command
-        published before the match is lost to it: volatile)?"""
+        """Have /motor_torque_command, /controller_state and record_batch the readers the run waits
+        for (matched by this node's writers: a reader the graph shows may not be matched yet, and a
+        command published before the match is lost to it: volatile)?"""
         p = self.cfg
         return (self.pub_cmd.get_subscription_count() >= p["wait_for_command_subscribers"]
-                and self.pub_state.get_subscription_count() >= p["wait_for_state_subscribers"])
+                and self.pub_state.get_subscription_count() >= p["wait_for_state_subscribers"]
+                and (self.tap is None or self.tap.matched()))
 
     def _stream_reset(self, r: str, s: int, prev: int) -> None:
         """The sample stream started over (RESTART: u_{k-1} := the initial torque, as at start) or

@@ -240,9 +240,10 @@ class ManagedNode(LifecycleNode):
             except Exception:   # noqa: BLE001 - already destroyed with the node
                 pass
 
-    def record_tap(self, period: float):
+    def record_tap(self, period: float, readers: int = 0):
         """A :class:`~backlash_common.record_batch.RecordTap` whose batches go out on record_batch
-        (a lifecycle publisher), ``period`` s old at most (parameter ``record_batch``); None for 0."""
+        (a lifecycle publisher), ``period`` s old at most (parameter ``record_batch``), waiting for
+        ``readers`` (``wait_for_recorder``); None for 0."""
         if period <= 0:
             return None
         from backlash_msgs.msg import RecordBatch
@@ -250,7 +251,7 @@ class ManagedNode(LifecycleNode):
         from .record_batch import RecordTap
         name = T.REL.RECORD_BATCH
         pub = self.create_lifecycle_publisher(RecordBatch, name, T.qos(name))
-        return RecordTap(pub, self.get_fully_qualified_name(), period)
+        return RecordTap(pub, self.get_fully_qualified_name(), period, readers=readers)
 
     def on_stop(self, reason: str = "") -> None:
         """run_node's end of the process (signal or finished); subclasses report."""

@@ -15,7 +15,7 @@ Bounds, chosen once for every node:
   that with period <= 1 s every sample stamp fits a ``builtin_interfaces/Time`` (int32 seconds);
 - ``diagnostics_period``: > 0 and <= 3600 s; ``ack_timeout``: 0 to 60 s (wall time at exit);
   ``ack_every``: 0 (never) to 100000 steps;
-- subscriber counts to wait for (plant, profile): 0 to 1000;
+- subscriber counts to wait for (plant, profile, ``wait_for_recorder``): 0 to 1000;
 - ``control_delay``: -1 (the scenario's; on the wall clock at least :data:`WALL_CONTROL_DELAY`) up
   to the scenario's ``MAX_CONTROL_DELAY`` samples;
 - real-time scheduling (wall clock only), ros2_control's names: ``thread_priority`` 0 (normal
@@ -43,6 +43,12 @@ MAX_SUBSCRIBERS = 1000
 #: of 0.3-0.35 ms, so a one-period deadline (0.25 ms) is missed on several % of the samples and a
 #: two-period one (0.5 ms) on well under 1 % while the host's CPU steal is low
 WALL_CONTROL_DELAY = 2
+
+
+def subscriber_count(name: str, description: str) -> P:
+    """A "wait for this many matched subscriptions" parameter (0 = do not wait)."""
+    return P(name, 0, description, ge=0, le=MAX_SUBSCRIBERS)
+
 
 AUTOSTART = P("autostart", True, "managed node: true = configure and activate at start-up (a bad parameter "
               "ends the process: one line, exit 2); false = start unconfigured and wait for the lifecycle "
@@ -98,6 +104,12 @@ RECORD_BATCH = P("record_batch", 0.0, "hand every message the node publishes on 
                  "takes those topics from there, with no reader of its own on them); a topic with no "
                  "reader is then not published on DDS at all; 0 = off", unit="s", ge=0.0, le=10.0)
 
+WAIT_FOR_RECORDER = subscriber_count(
+    "wait_for_recorder", "with record_batch: start (the plant: publish sample 0; a controller: answer "
+    "it) only once record_batch has this many matched readers (backlash run: the recorder); batches "
+    "are transient-local, but a reader the graph shows may not be matched yet, and a history never "
+    "matched leaves with the process")
+
 RECEIVE = P("receive", "executor", "how the node, run as its own process, receives the messages it waits "
             "for: executor = callbacks on the EventsExecutor; waitset = the node's loop waits on an rcl "
             "wait set and takes each message itself (no consistent difference measured here: "
@@ -107,7 +119,7 @@ RECEIVE = P("receive", "executor", "how the node, run as its own process, receiv
 #: name -> the one specification of each shared parameter
 SHARED = {s.name: s for s in (AUTOSTART, CLOCK, SCENARIO, PERIOD, STEPS, INITIAL_TORQUE, WAIT_FOR_PROFILE, MAX_TORQUE,
                               MAX_LOAD_TORQUE, DIAGNOSTICS_PERIOD, ACK_TIMEOUT, ACK_EVERY, CONTROL_DELAY,
-                              RECEIVE, RECORD_BATCH, THREAD_PRIORITY, CPU_AFFINITY, LOCK_MEMORY, CPU_DMA_LATENCY)}
+                              RECEIVE, RECORD_BATCH, WAIT_FOR_RECORDER, THREAD_PRIORITY, CPU_AFFINITY, LOCK_MEMORY, CPU_DMA_LATENCY)}
 #: the real-time scheduling parameters, in the order the nodes declare them
 REALTIME = (THREAD_PRIORITY, CPU_AFFINITY, LOCK_MEMORY, CPU_DMA_LATENCY)
 
@@ -124,8 +136,3 @@ def effective_delay(value: int, scenario, clock: str) -> int:
         raise NodeConfigError("parameter 'control_delay' = 0: must be >= 1 on the wall clock (a real loop "
                               "cannot apply the command of sample k at t_k)")
     return int(value)
-
-
-def subscriber_count(name: str, description: str) -> P:
-    """A "wait for this many matched subscriptions" parameter (0 = do not wait)."""
-    return P(name, 0, description, ge=0, le=MAX_SUBSCRIBERS)

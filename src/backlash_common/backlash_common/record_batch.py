@@ -157,11 +157,13 @@ class RecordTap:
     ``publisher``: a publisher of backlash_msgs/RecordBatch (the node's, lifecycle or not);
     ``source``: the node's fully qualified name; ``period``: [s] age of the oldest entry that
     sends the batch; ``now``: ns of wall time (entries' publication times, the stream id);
-    ``clock``: ns of the batch's stamp (default ``now``)."""
+    ``clock``: ns of the batch's stamp (default ``now``); ``readers``: the matched readers
+    :meth:`matched` asks for (parameter ``wait_for_recorder``)."""
 
-    def __init__(self, publisher, source: str, period: float, clock=None, now=time.time_ns):
+    def __init__(self, publisher, source: str, period: float, clock=None, now=time.time_ns, readers: int = 0):
         self.publisher = publisher
         self.source = source
+        self.readers = int(readers)
         self.period_ns = int(round(period * 1e9))
         self.topics = []
         self.batches = 0                # batches published
@@ -181,6 +183,12 @@ class RecordTap:
         self._size = array("I")
         self._data = []
         self._t0 = 0
+
+    def matched(self) -> bool:
+        """Has the batches' publisher ``readers`` matched readers? Batches are transient-local, but
+        a reader the graph shows may not have matched this writer yet, and a history that never
+        matched leaves with the process: a node starts only once this holds."""
+        return self.publisher.get_subscription_count() >= self.readers
 
     def wrap(self, publisher) -> "TappedPublisher":
         """``publisher`` (of serialized messages) with its publishes added to the batches."""

@@ -127,6 +127,7 @@ PARAMS = (
     WAKE_MARGIN,
     N.RECEIVE,
     N.RECORD_BATCH,
+    N.WAIT_FOR_RECORDER,
     P("max_catchup", 400, "wall clock: at most this many steps in one late tick (each published); "
       "older missed periods are dropped from the timeline (counted)", ge=1, le=100000),
     P("catchup_publish", 8, "wall clock: a tick more than this many periods late steps the missed "
@@ -290,7 +291,7 @@ class PlantNode(Refusals, ManagedNode):
         self.pub_diag = pub(DiagnosticArray, R.DIAGNOSTICS, T.qos(R.DIAGNOSTICS))
         self.pub_clock = (pub(ClockMsg, R.CLOCK, T.qos(R.CLOCK)) if self.sim and p["publish_clock"] else None)
         # record_batch: the per-sample topics also go to the recorder in batches
-        self.tap = self.record_tap(p["record_batch"])
+        self.tap = self.record_tap(p["record_batch"], p["wait_for_recorder"])
         if self.tap is not None:
             w = self.tap.wrap
             self.pub_js, self.pub_gear, self.pub_events = w(self.pub_js), w(self.pub_gear), w(self.pub_events)
@@ -455,6 +456,8 @@ class PlantNode(Refusals, ManagedNode):
     def _start_conditions(self) -> bool:
         need = self.cfg["wait_for_subscribers"]
         if need and (self.pub_js.get_subscription_count() < need or self.sub_cmd.get_publisher_count() < 1):
+            return False
+        if not (self.tap is None or self.tap.matched()):
             return False
         if self.wait_profile and not self.sync.ready(0, None, self.load):
             return False

@@ -167,12 +167,13 @@ def plan(scenario_path: str, controller: str, out, *, clock: str = "sim", delay:
                                  dict(rparams, **extra.get("recorder", {})),
                                  extra=["-o", str(out)], remaps=remaps, managed=False))
     # sample 0 is answered only once the controller's own writers have matched their readers (the
-    # plant; a recorder reading them): a command published before the match would be lost to it
-    # (batches are transient-local: a recorder that matches late still gets them)
+    # plant; a recorder reading them): a command published before the match would be lost to it.
+    # Batches are transient-local, so a recorder that matches late still gets them, but only from a
+    # writer still alive: both nodes start once their record_batch writer has matched the recorder
     cparams = dict(common, autostart=False, wait_for_profile=True, wait_for_command_subscribers=1 + direct,
                    wait_for_state_subscribers=direct)
     if batch:
-        cparams["record_batch"] = RECORD_BATCH
+        cparams.update(record_batch=RECORD_BATCH, wait_for_recorder=1)
     cparams.update(rt("controller"))
     if config is not None:
         cparams["config"] = config
@@ -185,7 +186,7 @@ def plan(scenario_path: str, controller: str, out, *, clock: str = "sim", delay:
     pparams = dict(common, autostart=False, wait_for_profile=True, wait_for_subscribers=1 + direct,
                    start_delay=START_DELAY, exit_when_done=True)
     if batch:
-        pparams["record_batch"] = RECORD_BATCH
+        pparams.update(record_batch=RECORD_BATCH, wait_for_recorder=1)
     pparams.update(rt("plant"))
     if not publish_clock:
         pparams["publish_clock"] = False

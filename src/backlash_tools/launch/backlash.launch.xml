@@ -14,7 +14,8 @@
     without pin-cpus (set their cpu_affinity to pin them).
   The recorder writes an MCAP bag folder (out, which must not exist or be empty); record:=false
   leaves it out. Plant and controller hand it the per-sample topics in batches (record_batch 0.05 s,
-  backlash_tools.launch.RECORD_BATCH): it has no reader of its own on them. Paths: give the scenario as an absolute path.
+  backlash_tools.launch.RECORD_BATCH): it has no reader of its own on them, and they start once
+  their batch writer has matched it (wait_for_recorder 1). Paths: give the scenario as an absolute path.
 -->
 <launch>
   <arg name="scenario" description="scenario YAML (an absolute path, or the name of a file in scenarios/)"/>
@@ -53,6 +54,7 @@
       <param name="wait_for_command_subscribers" value="1"/>
       <param name="wait_for_state_subscribers" value="0"/>
       <param name="record_batch" value="$(eval '0.05 if $(var rec) else 0.0')"/>
+      <param name="wait_for_recorder" value="$(eval '1 if $(var rec) else 0')"/>
       <param name="config" value="$(eval '\'$(var config)\' or \'paper-tuned\'')"/>
       <param name="solver" value="$(var solver)"/>
     </node>
@@ -66,6 +68,7 @@
       <param name="wait_for_command_subscribers" value="1"/>
       <param name="wait_for_state_subscribers" value="0"/>
       <param name="record_batch" value="$(eval '0.05 if $(var rec) else 0.0')"/>
+      <param name="wait_for_recorder" value="$(eval '1 if $(var rec) else 0')"/>
       <param name="thread_priority" value="55"/>
       <param name="lock_memory" value="true"/>
       <param name="config" value="$(eval '\'$(var config)\' or \'paper-tuned\'')"/>
@@ -81,6 +84,7 @@
       <param name="wait_for_command_subscribers" value="1"/>
       <param name="wait_for_state_subscribers" value="0"/>
       <param name="record_batch" value="$(eval '0.05 if $(var rec) else 0.0')"/>
+      <param name="wait_for_recorder" value="$(eval '1 if $(var rec) else 0')"/>
       <param name="config" value="$(var config)"/>
     </node>
     <node pkg="backlash_pi" exec="pi_node" name="pi"
@@ -93,6 +97,7 @@
       <param name="wait_for_command_subscribers" value="1"/>
       <param name="wait_for_state_subscribers" value="0"/>
       <param name="record_batch" value="$(eval '0.05 if $(var rec) else 0.0')"/>
+      <param name="wait_for_recorder" value="$(eval '1 if $(var rec) else 0')"/>
       <param name="thread_priority" value="55"/>
       <param name="lock_memory" value="true"/>
       <param name="config" value="$(var config)"/>
@@ -108,6 +113,7 @@
       <param name="wait_for_profile" value="true"/>
       <param name="wait_for_subscribers" value="1"/>
       <param name="record_batch" value="$(eval '0.05 if $(var rec) else 0.0')"/>
+      <param name="wait_for_recorder" value="$(eval '1 if $(var rec) else 0')"/>
       <param name="start_delay" value="0.25"/>
       <param name="exit_when_done" value="true"/>
       <param name="publish_clock" value="$(eval '\'$(var namespace)\' == \'/\'')"/>
@@ -120,6 +126,7 @@
       <param name="wait_for_profile" value="true"/>
       <param name="wait_for_subscribers" value="1"/>
       <param name="record_batch" value="$(eval '0.05 if $(var rec) else 0.0')"/>
+      <param name="wait_for_recorder" value="$(eval '1 if $(var rec) else 0')"/>
       <param name="start_delay" value="0.25"/>
       <param name="exit_when_done" value="true"/>
       <param name="thread_priority" value="60"/>
