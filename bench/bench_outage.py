@@ -14,12 +14,17 @@ not) decides the outcome.
 Before the table the harness checks itself: with no outage it equals ``backlash sim
 --control-delay N`` (``simulate``) to the last bit of every state.
 
+``--plan M`` tries a remedy the nodes do not have: each command carries the controller's
+closed-loop plan of the next M samples, which the plant applies for a command that never came,
+and the controller resumes as if it had computed them (``run``).
+
     .venv/bin/python bench/bench_outage.py [--scenario F] [--controller mpc,pi] [--delay N]
-        [--config C] [--patterns 1/20,2/20,...] [--phases K] [--json]
+        [--config C] [--patterns 1/20,2/20,...] [--phases K] [--plan M] [--json]
 """
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import sys
@@ -43,9 +48,18 @@ REPO = Path(__file__).resolve().parents[1]
 PATTERNS = "1/20,1/10,1/5,2/40,2/20,2/10,4/80,4/40,4/20,8/160,8/80,8/40"
 
 
-def run(sc, controller: str, delay: int, outage, config=None) -> tuple[np.ndarray, list, int]:
+def run(sc, controller: str, delay: int, outage, config=None, plan: int = 0) -> tuple[np.ndarray, list, int]:
     """(states (n+1, 5), gear events, initial gear mode) of one run; the controller computes
-    nothing at the samples ``k`` with ``outage(k)``."""
+    nothing at the samples ``k`` with ``outage(k)``.
+
+    ``plan`` M > 0: each command carries the controller's plan for the next M samples, and the
+    plant applies its entry for a sample whose command never came (instead of holding). The plan
+    is the closed loop predicted: the controller's own law on the exact plant model from x_k, with
+    the torques the schedule will apply and T_l(t_k) held (a load step cannot be foreseen), and the
+    controller, back after an outage, resumes in the state it has after the planned samples (it
+    knows the plant applied them). A plan is a function of the controller's state and x_k, so
+    computing it only at the sample before an outage gives the run that computing it at every
+    sample would."""
     n, period, period_ns = sc.n_steps, sc.period, sc.period_ns
     x0, u_init = sc.initial_state()
     plant = BacklashPlant(sc.plant, x0)
@@ -56,14 +70,37 @@ def run(sc, controller: str, delay: int, outage, config=None) -> tuple[np.ndarra
     X = np.empty((n + 1, 5))
     X[0] = plant.state
     mode0 = plant.mode_code
+    planned = {}                  # sample -> the plan's command for it (it arrived with an earlier one)
     for k in range(n):
-        if not outage(k):
+        if k in planned:
+            sched.offer(k * period_ns, planned.pop(k), k * period_ns)
+        elif not outage(k):
             x = X[k]
             u = ctrl.update(k * period, period, x[0], x[1], x[2] - x[3], w_ref[k], T_l[k])
             sched.offer(k * period_ns, u, k * period_ns)
+            if plan and k + 1 < n and outage(k + 1):
+                planned = _plan(sc, ctrl, copy.deepcopy(sched), X[k], k, plan, outage, w_ref, T_l[k])
         u_k, _kind = sched.torque(k)
         plant.step(u_k, T_l[k], period, X[k + 1])
     return X, list(plant.events), mode0
+
+
+def _plan(sc, ctrl, sched, x_k, k: int, M: int, outage, w_ref, T_l_k) -> dict:
+    """The commands of samples k+1 .. of the outage after sample k (at most M), predicted in closed
+    loop from x_k (``sched``: a copy of the plant's schedule); ``ctrl`` is advanced through them."""
+    period, period_ns = sc.period, sc.period_ns
+    model = BacklashPlant(sc.plant, np.array(x_k))
+    xp = np.array(x_k)
+    out = {}
+    for j in range(k + 1, min(k + M, sc.n_steps - 1) + 1):
+        if not outage(j):
+            break
+        u_i, _ = sched.torque(j - 1)
+        model.step(u_i, T_l_k, period, xp)
+        u = ctrl.update(j * period, period, xp[0], xp[1], xp[2] - xp[3], w_ref[j], T_l_k)
+        sched.offer(j * period_ns, u, j * period_ns)
+        out[j] = u
+    return out
 
 
 def claims(events, mode0) -> tuple[int, float]:
@@ -80,6 +117,8 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default=None, help="the controller's configuration (backlash sim --config)")
     ap.add_argument("--patterns", default=PATTERNS, help="M/P,...: M samples of every P without a controller")
     ap.add_argument("--phases", type=int, default=10, help="phases per pattern, spread over P")
+    ap.add_argument("--plan", type=int, default=0, help="M > 0: the plant applies the controller's "
+                    "closed-loop plan of M samples for a command that never came (run(); MPC and PI)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     try:
@@ -88,9 +127,9 @@ def main(argv=None) -> int:
         print(f"bench_outage: {exc}", file=sys.stderr)
         return 2
     controllers = a.controller.split(",")
-    if a.phases < 1 or a.delay < 0 or not set(controllers) <= set(CONTROLLERS):
-        print(f"bench_outage: need --phases >= 1, --delay >= 0 and --controller among {','.join(CONTROLLERS)}",
-              file=sys.stderr)
+    if a.phases < 1 or a.delay < 0 or a.plan < 0 or not set(controllers) <= set(CONTROLLERS):
+        print(f"bench_outage: need --phases >= 1, --delay >= 0, --plan >= 0 and --controller among "
+              f"{','.join(CONTROLLERS)}", file=sys.stderr)
         return 2
     patterns = []
     for p in a.patterns.split(","):
@@ -118,7 +157,8 @@ def main(argv=None) -> int:
             phases = sorted({round(i * per / a.phases) for i in range(a.phases)})
             rbs, sps = [], []
             for ph in phases:
-                X, ev, mode0 = run(sc, controller, a.delay, lambda k, ph=ph: (k - ph) % per < m and k >= ph, a.config)
+                X, ev, mode0 = run(sc, controller, a.delay, lambda k, ph=ph: (k - ph) % per < m and k >= ph, a.config,
+                                   a.plan)
                 rb, sp = claims(ev, mode0)
                 rbs.append(rb)
                 sps.append(sp)
@@ -126,10 +166,11 @@ def main(argv=None) -> int:
                          "held": sum(1 for r, s in zip(rbs, sps) if r == 0 and s < 1.0),
                          "rebounds": rbs, "max_impact": sps})
     if a.json:
-        json.dump({"scenario": sc.name, "delay": a.delay, "rows": rows}, sys.stdout)
+        json.dump({"scenario": sc.name, "delay": a.delay, "plan": a.plan, "rows": rows}, sys.stdout)
         print()
         return 0
-    print(f"{sc.name}, control delay {a.delay}; without outages the harness = simulate() bit for bit.")
+    print(f"{sc.name}, control delay {a.delay}" + (f", closed-loop plan of {a.plan} samples" if a.plan else "")
+          + "; without outages the harness = simulate() bit for bit.")
     print("| controller | outage | share | phases with 0 rebounds and impacts < 1 rad/s | rebounds per phase | largest impact |")
     print("|---|---|---|---|---|---|")
     for r in rows:
