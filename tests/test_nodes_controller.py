@@ -246,19 +246,16 @@ def test_the_node_tells_the_mpc_of_the_samples_it_skipped(harness):
     assert node.ctrl._memory()[2] == [u[4], u[4], u[9]]
 
 
-def test_sample_0_waits_for_the_readers_of_the_commands(harness):
-    """wait_for_command_subscribers: sample 0 is answered only once /motor_torque_command has that many
-    matched readers (the plant resends it until then), so that a recorder misses no command. In a
-    namespace of its own: a reader of another test's process that died keeps matching its topics
-    until its DDS lease expires."""
+def _unanswered_pi(h, prefix: str, topics, **over):
+    """A PI node in a namespace of its own (a reader of another test's process that died keeps
+    matching its topics until its DDS lease expires) whose sample 0, sent three times, has not been
+    answered; (names, client node, collector of ``topics``, node, state(k) sender)."""
     import os
-    h = harness
-    N = T.names(f"/wfs_{os.getpid()}")
-    n = h.client("wfs_client")
+    N = T.names(f"/{prefix}_{os.getpid()}")
+    n = h.client(f"{prefix}_client")
     js = n.create_publisher(JointState, N.JOINT_STATES, T.qos(N.JOINT_STATES))
-    got = Collector(n, [N.MOTOR_TORQUE_COMMAND, N.CONTROLLER_STATE])
-    node = h.add(PINode(context=h.ctx, namespace=N.namespace, parameter_overrides=params(
-        wait_for_command_subscribers=2, wait_for_state_subscribers=1)))
+    got = Collector(n, [getattr(N, t) for t in topics])
+    node = h.add(PINode(context=h.ctx, namespace=N.namespace, parameter_overrides=params(**over)))
     assert h.spin_until(lambda: js.get_subscription_count() >= 1 and got.matched(), 10)
 
     def state(k):
@@ -267,6 +264,15 @@ def test_sample_0_waits_for_the_readers_of_the_commands(harness):
         state(0)
         h.spin_for(0.05)
     assert got.msgs[N.MOTOR_TORQUE_COMMAND] == [] and node.n["start_waits"] >= 1 and node.n["samples"] == 0
+    return N, n, got, node, state
+
+
+def test_sample_0_waits_for_the_readers_of_the_commands(harness):
+    """wait_for_command_subscribers: sample 0 is answered only once /motor_torque_command has that many
+    matched readers (the plant resends it until then), so that a recorder misses no command."""
+    h = harness
+    N, _, got, node, state = _unanswered_pi(h, "wfs", ["MOTOR_TORQUE_COMMAND", "CONTROLLER_STATE"],
+                                            wait_for_command_subscribers=2, wait_for_state_subscribers=1)
     late = Collector(h.client("late_reader"), [N.MOTOR_TORQUE_COMMAND])      # a second reader joins
     assert h.spin_until(lambda: node.pub_cmd.get_subscription_count() >= 2, 10)
     state(0)
@@ -280,24 +286,11 @@ def test_sample_0_waits_for_the_readers_of_the_commands(harness):
 def test_sample_0_waits_for_the_recorder_of_the_batches(harness):
     """wait_for_recorder: with record_batch sample 0 is answered only once the controller's
     record_batch writer has matched that many readers (the plant resends it until then): a batch
-    history no reader matched would leave with the process. Own namespace, as above."""
-    import os
+    history no reader matched would leave with the process."""
     from backlash_msgs.msg import RecordBatch
     h = harness
-    N = T.names(f"/wfr_{os.getpid()}")
-    n = h.client("wfr_client")
-    js = n.create_publisher(JointState, N.JOINT_STATES, T.qos(N.JOINT_STATES))
-    got = Collector(n, [N.MOTOR_TORQUE_COMMAND])
-    node = h.add(PINode(context=h.ctx, namespace=N.namespace, parameter_overrides=params(
-        record_batch=0.05, wait_for_recorder=1)))
-    assert h.spin_until(lambda: js.get_subscription_count() >= 1 and got.matched(), 10)
-
-    def state(k):
-        js.publish(T.joint_states(k * PNS, [0.0, 0.0, 0.0, 0.0, 0.0], 0.0, 0.0))
-    for _ in range(3):
-        state(0)
-        h.spin_for(0.05)
-    assert got.msgs[N.MOTOR_TORQUE_COMMAND] == [] and node.n["start_waits"] >= 1 and node.n["samples"] == 0
+    N, n, got, node, state = _unanswered_pi(h, "wfr", ["MOTOR_TORQUE_COMMAND"], record_batch=0.05,
+                                            wait_for_recorder=1)
     n.create_subscription(RecordBatch, N.RECORD_BATCH, lambda _m: None, T.qos(N.RECORD_BATCH), raw=True)
     assert h.spin_until(lambda: node.tap.publisher.get_subscription_count() >= 1, 10)
     state(0)
