@@ -14,9 +14,9 @@ not) decides the outcome.
 Before the table the harness checks itself: with no outage it equals ``backlash sim
 --control-delay N`` (``simulate``) to the last bit of every state.
 
-``--plan M`` tries a remedy the nodes do not have: each command carries the controller's
-closed-loop plan of the next M samples, which the plant applies for a command that never came,
-and the controller resumes as if it had computed them (``run``).
+``--plan M``: the MPC's commands carry its closed-loop plan of the next M samples
+(``SwitchedMPC.plan``, the node parameter ``command_plan``), which the plant applies for a command
+that never came, and the controller resumes from the plan's memory (``run``).
 
     .venv/bin/python bench/bench_outage.py [--scenario F] [--controller mpc,pi] [--delay N]
         [--config C] [--patterns 1/20,2/20,...] [--phases K] [--plan M] [--json]
@@ -24,7 +24,6 @@ and the controller resumes as if it had computed them (``run``).
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import os
 import sys
@@ -34,6 +33,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from backlash_common.controller import Planning, Skippable  # noqa: E402
 from backlash_common.scenario import load_scenario  # noqa: E402
 from backlash_common.validation import ConfigError  # noqa: E402
 from backlash_plant import BacklashPlant  # noqa: E402
@@ -52,55 +52,38 @@ def run(sc, controller: str, delay: int, outage, config=None, plan: int = 0) -> 
     """(states (n+1, 5), gear events, initial gear mode) of one run; the controller computes
     nothing at the samples ``k`` with ``outage(k)``.
 
-    ``plan`` M > 0: each command carries the controller's plan for the next M samples, and the
-    plant applies its entry for a sample whose command never came (instead of holding). The plan
-    is the closed loop predicted: the controller's own law on the exact plant model from x_k, with
-    the torques the schedule will apply and T_l(t_k) held (a load step cannot be foreseen), and the
-    controller, back after an outage, resumes in the state it has after the planned samples (it
-    knows the plant applied them). A plan is a function of the controller's state and x_k, so
-    computing it only at the sample before an outage gives the run that computing it at every
-    sample would."""
+    ``plan`` M > 0 (the MPC: ``SwitchedMPC(plan_horizon=M)``, ``Planning``): each command carries
+    the controller's closed-loop plan of the next M samples (its law on its design model, w_ref and
+    T_l held at t_k), the plant's schedule applies its entry for a command that never came, and the
+    controller, back after an outage, resumes from the plan's memory (``resume``), as the nodes do.
+    The PI has no plan: the plant holds."""
     n, period, period_ns = sc.n_steps, sc.period, sc.period_ns
     x0, u_init = sc.initial_state()
     plant = BacklashPlant(sc.plant, x0)
-    ctrl = make_controller(sc, controller, config, control_delay=delay)
+    ctrl = make_controller(sc, controller, config, control_delay=delay,
+                           plan_horizon=plan if controller == "mpc" else 0)
     ctrl.reset(u_init)
+    planning = isinstance(ctrl, Planning) and ctrl.plan_horizon > 0
     sched = CommandSchedule(delay, period_ns, int(round(COMMAND_TIMEOUT * 1e9)), u_init=u_init)
     w_ref, T_l = sc.reference_samples().tolist(), sc.load_torque_samples().tolist()
     X = np.empty((n + 1, 5))
     X[0] = plant.state
     mode0 = plant.mode_code
-    planned = {}                  # sample -> the plan's command for it (it arrived with an earlier one)
+    last = -1                          # the last sample the controller computed
     for k in range(n):
-        if k in planned:
-            sched.offer(k * period_ns, planned.pop(k), k * period_ns)
-        elif not outage(k):
+        if not outage(k):
+            if last >= 0 and k - last > 1:     # as the nodes do after a gap
+                if planning:
+                    ctrl.resume(k - last - 1)
+                elif isinstance(ctrl, Skippable):
+                    ctrl.skip(k - last - 1)
             x = X[k]
             u = ctrl.update(k * period, period, x[0], x[1], x[2] - x[3], w_ref[k], T_l[k])
-            sched.offer(k * period_ns, u, k * period_ns)
-            if plan and k + 1 < n and outage(k + 1):
-                planned = _plan(sc, ctrl, copy.deepcopy(sched), X[k], k, plan, outage, w_ref, T_l[k])
+            sched.offer(k * period_ns, u, k * period_ns, ctrl.plan() if planning else ())
+            last = k
         u_k, _kind = sched.torque(k)
         plant.step(u_k, T_l[k], period, X[k + 1])
     return X, list(plant.events), mode0
-
-
-def _plan(sc, ctrl, sched, x_k, k: int, M: int, outage, w_ref, T_l_k) -> dict:
-    """The commands of samples k+1 .. of the outage after sample k (at most M), predicted in closed
-    loop from x_k (``sched``: a copy of the plant's schedule); ``ctrl`` is advanced through them."""
-    period, period_ns = sc.period, sc.period_ns
-    model = BacklashPlant(sc.plant, np.array(x_k))
-    xp = np.array(x_k)
-    out = {}
-    for j in range(k + 1, min(k + M, sc.n_steps - 1) + 1):
-        if not outage(j):
-            break
-        u_i, _ = sched.torque(j - 1)
-        model.step(u_i, T_l_k, period, xp)
-        u = ctrl.update(j * period, period, xp[0], xp[1], xp[2] - xp[3], w_ref[j], T_l_k)
-        sched.offer(j * period_ns, u, j * period_ns)
-        out[j] = u
-    return out
 
 
 def claims(events, mode0) -> tuple[int, float]:
@@ -117,8 +100,8 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default=None, help="the controller's configuration (backlash sim --config)")
     ap.add_argument("--patterns", default=PATTERNS, help="M/P,...: M samples of every P without a controller")
     ap.add_argument("--phases", type=int, default=10, help="phases per pattern, spread over P")
-    ap.add_argument("--plan", type=int, default=0, help="M > 0: the plant applies the controller's "
-                    "closed-loop plan of M samples for a command that never came (run(); MPC and PI)")
+    ap.add_argument("--plan", type=int, default=0, help="M > 0: the plant applies the MPC's "
+                    "closed-loop plan of M samples for a command that never came (run(); the PI holds)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     try:

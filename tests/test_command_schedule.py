@@ -86,3 +86,48 @@ def test_missing_commands_after_the_last_step():
 def test_negative_delay_refused():
     with pytest.raises(ValueError, match="delay"):
         CommandSchedule(-1, PNS, PNS)
+
+
+def test_a_missing_command_takes_the_entry_of_the_newest_plan_then_the_last_is_held():
+    s = CommandSchedule(2, PNS, 10 * PNS, u_init=0.5)
+    s.torque(0), s.torque(1)
+    s.offer(0, 1.0, current_ns=0, plan=(1.1, 1.2, 1.3))       # u_0 and its plan of u_1, u_2, u_3
+    assert s.torque(2) == (1.0, "command")
+    # the controller stalls: the plan's entries act for samples 1, 2, 3, then its last is held
+    assert [s.torque(k) for k in (3, 4, 5, 6)] == [(1.1, "planned"), (1.2, "planned"), (1.3, "planned"),
+                                                   (1.3, "held")]
+    # back: a command on time is applied as ever; one of a planned sample comes too late to act
+    s.offer(5 * PNS, 5.0, current_ns=5 * PNS)
+    assert s.offer(PNS, 9.0, current_ns=5 * PNS) == LATE
+    assert s.torque(7) == (5.0, "command")
+    assert s.offer(PNS, 9.0, current_ns=5 * PNS) == STALE
+    assert (s.n["planned_steps"], s.n["held_steps"], s.n["deadline_misses"]) == (3, 1, 4)
+    assert s.n["late_steps"] == s.n["zero_torque_steps"] == 0
+
+
+def test_a_late_command_lends_its_plan_and_a_newer_one_without_a_plan_wins():
+    s = CommandSchedule(2, PNS, 10 * PNS, u_init=0.0)
+    s.torque(0), s.torque(1)
+    s.offer(0, 1.0, current_ns=0, plan=(1.1, 1.2))
+    assert s.torque(2) == (1.0, "command")
+    assert s.torque(3) == (1.1, "planned")               # sample 1's command is late ...
+    # ... and arrives with its own plan before tick 4, whose command (of sample 2) is missing too:
+    # the newest information about sample 2 is the late command's plan, not the older one's
+    assert s.offer(PNS, 2.0, current_ns=3 * PNS, plan=(2.2, 2.3)) == LATE
+    assert s.torque(4) == (2.2, "planned")
+    assert s.n["dropped_commands"] == 1                  # u_1 itself never acted
+    # a newer command without a plan (another controller, or plan off): applied late, as before
+    s.offer(3 * PNS, 3.0, current_ns=4 * PNS)
+    assert s.torque(6) == (3.0, "late")                   # due: sample 4, missing
+    assert s.torque(7) == (3.0, "held")
+
+
+def test_a_plan_keeps_the_watchdog_of_the_command_that_carried_it():
+    s = CommandSchedule(1, PNS, 3 * PNS, u_init=0.0)
+    s.torque(0)
+    s.offer(0, 1.0, current_ns=0, plan=(2.0, 3.0))
+    assert s.torque(1) == (1.0, "command")
+    # the plan's entries, then its last held until command 0 has outlived its own interval (1) by
+    # more than 3 periods: the plan does not extend it
+    assert [s.torque(k) for k in range(2, 7)] == [(2.0, "planned"), (3.0, "planned"), (3.0, "held"),
+                                                  (0.0, "zero"), (0.0, "zero")]

@@ -47,3 +47,22 @@ class Skippable(Protocol):
 
     def skip(self, n: int) -> None:
         """``n`` >= 1 samples went by without an ``update``."""
+
+
+@runtime_checkable
+class Planning(Protocol):
+    """Optional: a controller that predicts its next commands, for the plant to apply when a
+    command does not come (docs/INTERFACES.md, the closed-loop plan).
+
+    After ``update`` at sample k, ``plan()`` gives u_{k+1}, ..., u_{k+M} (M = ``plan_horizon``):
+    the closed loop predicted with the controller's design model, leaving its memory as it was. A
+    real-time node that skipped n samples whose commands the plant took from the last plan calls
+    ``resume(n)`` (instead of ``Skippable.skip``) before the next ``update``."""
+
+    plan_horizon: int
+
+    def plan(self) -> tuple:
+        """u_{k+1}, ..., u_{k+M} [N m] after the last ``update`` (() if none)."""
+
+    def resume(self, n: int) -> None:
+        """``n`` >= 1 samples went by, their commands taken from the last plan."""

@@ -15,6 +15,12 @@ controller (weights, horizons, configuration, solver, explicit regions) without 
 running one, so a worker thread can run it while the old law keeps controlling;
 :meth:`SwitchedMPC.take_over` then swaps it in between two samples, keeping the memory
 (u_{k-1}, the switching memory, the committed torques of the delay prediction).
+
+Closed-loop plan (``plan_horizon`` M >= 1, ``Planning``): after ``update`` at sample k,
+:meth:`SwitchedMPC.plan` gives u_{k+1}, ..., u_{k+M}: this controller's own law on its design
+model stepped from x_k (delay.ReducedModel, the torques the plant will apply, w_ref and T_l held at
+t_k), its memory restored afterwards; :meth:`SwitchedMPC.resume` takes up the memory of a planned
+sample after an outage whose commands the plant took from the plan (docs/INTERFACES.md).
 """
 from __future__ import annotations
 
@@ -26,7 +32,7 @@ import numpy as np
 from backlash_common.plant_params import SAMPLE_PERIOD, PlantParams
 
 from .config import DEFAULT_CONFIG, MPCConfig, load_config
-from .delay import DelayPredictor
+from .delay import DelayPredictor, ReducedModel
 from .design import CONTROLLERS, MODE_NAMES, design
 from .solvers import SOLVERS, SoftFallback, SolverFailure
 from .switching import Switch
@@ -70,11 +76,15 @@ class SwitchedMPC:
         False: act on the measured state as if there were no delay (for comparison).
     designs : dict, optional (keyword)
         ``design(config, plant_params, tau)`` already computed (``redesign(apart=True)``).
+    plan_horizon : int, optional (keyword)
+        M >= 0: :meth:`plan` predicts the next M commands in closed loop (0: no plan). Needs
+        ``compensate_delay`` (or no delay) and no gap estimator.
     """
 
     def __init__(self, config="paper-tuned", plant_params: PlantParams | None = None,
                  tau: float = SAMPLE_PERIOD, solver: str = "daqp", *, cache_dir=None,
-                 control_delay: int = 0, compensate_delay: bool = True, designs: dict | None = None):
+                 control_delay: int = 0, compensate_delay: bool = True, designs: dict | None = None,
+                 plan_horizon: int = 0):
         if solver not in SOLVER_NAMES:
             raise ValueError(f"solver = {solver!r}: must be one of {', '.join(map(repr, SOLVER_NAMES))}")
         self.config: MPCConfig = load_config(config)
@@ -91,15 +101,11 @@ class SwitchedMPC:
         self.laws = None
         self.regions_file = None
         if solver in ("explicit", "explicit_c"):
-            from .explicit import ExplicitSolver, cache_key, explicit_laws
+            from .explicit import cache_key, explicit_laws
             key = cache_key(self.config.design_dict(), self.plant_params.to_dict(), tau)
             self.laws, self.regions_file = explicit_laws(self.designs, self.plant_params.alpha, key,
                                                          cache=cache_dir)
-            solvers = {n: ExplicitSolver(self.laws[n], d.qp, self.fallbacks[n])
-                       for n, d in self.designs.items()}
-        else:
-            cls = SOLVERS[solver]
-            solvers = {n: cls(d.qp, self.fallbacks[n]) for n, d in self.designs.items()}
+        solvers = self._make_solvers(solver, self.fallbacks)
         self.solvers = solvers
         self._by_code = {CONTROLLERS[n][0]: solvers[n] for n in solvers}
         self.u_max = min(d.qp.u_max for d in self.designs.values())
@@ -124,6 +130,23 @@ class SwitchedMPC:
         if self.config.gap_estimator is not None:   # the laws on the estimated gap (gap_adaptation.py)
             from .gap_adaptation import GapAdaptation
             self._gap = GapAdaptation(self)
+        if isinstance(plan_horizon, bool) or not isinstance(plan_horizon, int) or plan_horizon < 0:
+            raise ValueError(f"plan_horizon = {plan_horizon!r}: must be an integer >= 0 (samples)")
+        if plan_horizon and control_delay and not self.compensate_delay:
+            raise ValueError("plan_horizon >= 1 needs compensate_delay with a control delay: the plan steps "
+                             "the torques the plant will apply, which only the delay prediction keeps")
+        if plan_horizon and self._gap is not None:
+            raise ValueError("plan_horizon >= 1: not with a gap_estimator configuration (the plan would "
+                             "feed predicted samples to the estimator)")
+        self.plan_horizon = plan_horizon
+        self._model = ReducedModel(self.plant_params, tau) if plan_horizon else None
+        # the plan's own solvers (and fallbacks): an active-set or ADMM solver warm-starts from its
+        # last solve, so planning with the loop's solvers would move the loop's next solution
+        # (by 1e-11 N m with DAQP); explicit_c restores its whole state
+        self._plan_by_code = None
+        if plan_horizon and self._c is None:
+            plan_solvers = self._make_solvers(solver, {n: SoftFallback(d.qp) for n, d in self.designs.items()})
+            self._plan_by_code = {CONTROLLERS[n][0]: plan_solvers[n] for n in plan_solvers}
         self.reset()
 
     @classmethod
@@ -156,6 +179,11 @@ class SwitchedMPC:
         self.fallback_count = 0
         self.steps = 0
         self.info = MPCInfo()
+        # plan(): the last update's sample (time, w_m, w_l, dtheta, w_ref, T_l) and the torque
+        # over its interval (u_{k-N}), and the memory after each planned sample (resume)
+        self._sample = None
+        self._applied = u
+        self._planned = ()
 
     def update(self, time, period, w_m, w_l, dtheta, w_ref, T_l) -> float:
         """One sample: measured state -> motor torque T_m = u_{k-1} + Delta u_k [N m].
@@ -175,6 +203,8 @@ class SwitchedMPC:
                 and math.isfinite(w_ref) and math.isfinite(T_l)):
             raise ValueError(f"non-finite measurement: w_m={w_m!r}, w_l={w_l!r}, "
                              f"dtheta={dtheta!r}, w_ref={w_ref!r}, T_l={T_l!r}")
+        if self.plan_horizon:
+            self._keep(time, w_m, w_l, dtheta, w_ref, T_l)
         if self._c is not None:          # explicit_c: the whole step in the generated C
             return self._c.step(self, time, w_m, w_l, dtheta, w_ref, T_l)
         if self._gap is not None:        # gap_estimator: the laws on the estimated gap
@@ -214,6 +244,84 @@ class SwitchedMPC:
                 pred.commit(u)
         if self._gap is not None:
             self._gap.skip(n, u)
+
+    def _make_solvers(self, solver: str, fallbacks: dict) -> dict:
+        """One solver per controller of :attr:`designs` (``solver``; explicit: on :attr:`laws`)."""
+        if solver in ("explicit", "explicit_c"):
+            from .explicit import ExplicitSolver
+            return {n: ExplicitSolver(self.laws[n], d.qp, fallbacks[n]) for n, d in self.designs.items()}
+        cls = SOLVERS[solver]
+        return {n: cls(d.qp, fallbacks[n]) for n, d in self.designs.items()}
+
+    # ------------------------------------------------------------------ closed-loop plan
+    def _keep(self, time, w_m, w_l, dtheta, w_ref, T_l) -> None:
+        """What :meth:`plan` starts from: sample k and the torque over [t_k, t_k+1) (u_{k-N}, the
+        oldest committed torque, about to leave the ring; with N = 0, u_k: set by plan)."""
+        self._sample = (time, w_m, w_l, dtheta, w_ref, T_l)
+        c = self._c
+        if c is not None:
+            st = c.state
+            self._applied = st.ring[st.ring_pos] if hasattr(st, "ring") else None
+        else:
+            pred = self._predictor
+            self._applied = pred._ring[pred._i] if pred is not None else None
+
+    def plan(self) -> tuple:
+        """u_{k+1}, ..., u_{k+M} (M = ``plan_horizon``) after ``update`` at sample k: the closed
+        loop predicted, this law on the design model (delay.ReducedModel) stepped from x_k under
+        the torques the plant applies over [t_k, t_{k+M}) (the committed ones, then u_k, then the
+        plan's own), w_ref and T_l held at t_k (a step of either cannot be foreseen). The memory
+        (u_{k-1}, switching, committed torques, counters, info) is that after sample k again
+        afterwards, so a plan changes no later ``update``; the memory after each planned sample is
+        kept for :meth:`resume`. () before the first update."""
+        M, smp = self.plan_horizon, self._sample
+        if not M or smp is None:
+            return ()
+        t, z0, z1, z2, w_ref, T_l = smp
+        mem = self._memory()
+        info, fb, steps = self.info, self.fallback_count, self.steps
+        ring = mem[2]
+        # the torque over each interval from t_k: u_{k-N}, u_{k-N+1}, ..., u_k, then the plan's
+        applied = [self._applied] + ring if ring is not None else [mem[0]]
+        step, tau, update = self._model.step, self.tau, self.update
+        out, mems = [], []
+        self.plan_horizon = 0            # the planned updates keep no sample of their own
+        by_code = self._by_code
+        if self._plan_by_code is not None:
+            self._by_code = self._plan_by_code
+        try:
+            for j in range(M):
+                z0, z1, z2 = step(z0, z1, z2, applied[j], T_l)
+                u = update(t + (j + 1) * tau, tau, z0, z1, z2, w_ref, T_l)
+                applied.append(u)
+                out.append(u)
+                mems.append(self._memory())
+        finally:
+            self.plan_horizon = M
+            self._by_code = by_code
+            self._set_memory(*mem)
+            self.info, self.fallback_count, self.steps = info, fb, steps
+        self._planned = mems
+        return tuple(out)
+
+    def resume(self, n: int) -> None:
+        """``n`` >= 1 samples went by without an ``update`` and the plant applied the last plan's
+        commands for them (``Planning``): the memory is that after planned sample n (beyond the
+        plan, after its last, then :meth:`skip` for the rest: the plant holds its last entry). No
+        plan: :meth:`skip`."""
+        n = int(n)
+        mems = self._planned
+        if n <= 0:
+            return
+        if not mems:
+            self.skip(n)
+            return
+        m = min(n, len(mems))
+        self._set_memory(*mems[m - 1])
+        self._planned = ()
+        self.steps += m
+        if n > m:
+            self.skip(n - m)
 
     def _solve(self, code: int, w_m: float, w_l: float, dtheta: float, w_ref: float, T_l: float,
                u_prev: float, hold: bool = False) -> tuple[float, bool]:
@@ -279,7 +387,7 @@ class SwitchedMPC:
             from .design_apart import design_apart
             designs = design_apart(config, self.plant_params, self.tau, solver, self.cache_dir)
         return SwitchedMPC(config, self.plant_params, self.tau, solver, cache_dir=self.cache_dir, designs=designs,
-                           control_delay=self.control_delay,
+                           control_delay=self.control_delay, plan_horizon=self.plan_horizon,
                            compensate_delay=self.compensate_delay if compensate_delay is None
                            else compensate_delay)
 

@@ -35,6 +35,37 @@ def _rows(params: PlantParams, mode: str, h: float) -> tuple:
             tuple(gd.tolist()))
 
 
+class ReducedModel:
+    """One sample of the reduced model of sec. 4.2 (ZOH at ``tau``), the mode of each step chosen
+    by dtheta as in Fig. 2; a sample in which dtheta crosses a flank is stepped again in
+    ``substeps`` parts (the module docstring). The delay prediction's model and the closed-loop
+    plan's (``SwitchedMPC.plan``)."""
+
+    def __init__(self, params: PlantParams, tau: float, substeps: int = SUBSTEPS):
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f"substeps = {substeps!r}: must be an integer >= 1")
+        self.substeps = substeps
+        self.alpha = params.alpha
+        # per mode: rows of Ad (3x3), Bd, fd, gd as plain floats (a few us per predicted step),
+        # for a whole sample and for a K-th of one
+        self._models = {s: _rows(params, mode, tau) for s, mode in _MODES.items()}
+        self._parts = {s: _rows(params, mode, tau / substeps) for s, mode in _MODES.items()}
+
+    def step(self, z0: float, z1: float, z2: float, u: float, T_l: float) -> tuple[float, float, float]:
+        """``z_{k+1}`` from ``z_k = (w_m, w_l, dtheta)`` under ``u`` and ``T_l`` over the sample."""
+        a = self.alpha
+        s = 1 if z2 >= a else -1 if z2 <= -a else 0
+        y0, y1, y2 = _step(self._models[s], z0, z1, z2, u, T_l)
+        K = self.substeps
+        if K > 1 and (1 if y2 >= a else -1 if y2 <= -a else 0) != s:
+            # a flank crossed within this sample: step it again in K parts
+            parts = self._parts
+            y0, y1, y2 = z0, z1, z2
+            for _ in range(K):
+                y0, y1, y2 = _step(parts[1 if y2 >= a else -1 if y2 <= -a else 0], y0, y1, y2, u, T_l)
+        return y0, y1, y2
+
+
 class DelayPredictor:
     """Prediction of ``z_{k+N}`` from ``z_k`` and the N committed torques (oldest first).
 
@@ -53,15 +84,9 @@ class DelayPredictor:
     def __init__(self, params: PlantParams, tau: float, delay: int, substeps: int = SUBSTEPS):
         if isinstance(delay, bool) or not isinstance(delay, int) or delay < 1:
             raise ValueError(f"delay = {delay!r}: must be an integer >= 1 (samples)")
-        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-            raise ValueError(f"substeps = {substeps!r}: must be an integer >= 1")
+        self.model = ReducedModel(params, tau, substeps)
         self.delay = delay
         self.substeps = substeps
-        self.alpha = params.alpha
-        # per mode: rows of Ad (3x3), Bd, fd, gd as plain floats (a few us per predicted step),
-        # for a whole sample and for a K-th of one
-        self._models = {s: _rows(params, mode, tau) for s, mode in _MODES.items()}
-        self._parts = {s: _rows(params, mode, tau / substeps) for s, mode in _MODES.items()}
         self._ring = [0.0] * delay     # committed torques; _ring[_i] is the oldest
         self._i = 0
 
@@ -80,20 +105,11 @@ class DelayPredictor:
 
     def predict(self, w_m: float, w_l: float, dtheta: float, T_l: float) -> tuple[float, float, float]:
         """``z_{k+N}`` under the committed torques and ``T_l`` held."""
-        a = self.alpha
         ring, n, i = self._ring, self.delay, self._i
-        models, parts, K = self._models, self._parts, self.substeps
+        step = self.model.step
         z0, z1, z2 = w_m, w_l, dtheta
         for j in range(n):
-            u = ring[(i + j) % n]
-            s = 1 if z2 >= a else -1 if z2 <= -a else 0
-            y0, y1, y2 = _step(models[s], z0, z1, z2, u, T_l)
-            if K > 1 and (1 if y2 >= a else -1 if y2 <= -a else 0) != s:
-                # a flank crossed within this sample: step it again in K parts
-                y0, y1, y2 = z0, z1, z2
-                for _ in range(K):
-                    y0, y1, y2 = _step(parts[1 if y2 >= a else -1 if y2 <= -a else 0], y0, y1, y2, u, T_l)
-            z0, z1, z2 = y0, y1, y2
+            z0, z1, z2 = step(z0, z1, z2, ring[(i + j) % n], T_l)
         return z0, z1, z2
 
     def commit(self, u: float) -> None:

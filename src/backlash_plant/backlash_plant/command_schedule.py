@@ -7,11 +7,14 @@ at the start of interval k (its tick k), :meth:`CommandSchedule.torque` for the 
 
 - ``k < N``: the initial torque (``"initial"``);
 - the command of sample k-N has arrived: it (``"command"``, the deadline was met);
-- else a deadline miss: the newest command that has arrived since (of a sample before k-N, so
-  late; ``"late"``) or, if none, the torque held from the interval before (``"held"``);
+- else a deadline miss: the entry for sample k-N of the newest closed-loop plan that has arrived
+  (``"planned"``: a command may carry the controller's predicted commands of the samples after
+  its own, ``Planning``), else the newest command that has arrived since (of a sample before k-N,
+  so late; ``"late"``) or, if none, the torque held from the interval before (``"held"``);
 - but zero torque (``"zero"``) once the command that would be held has outlived its own interval
   by more than ``timeout_ns`` (``command_timeout``): a stale-command watchdog, not a deadline
-  detector. With no command at all the initial torque counts as the command of sample -1.
+  detector. With no command at all the initial torque counts as the command of sample -1; a plan
+  entry counts as the command that carried it.
 
 So a late command degrades the loop by a sample; it never collapses it. No ROS and no clock in
 here: the plant node feeds it (:meth:`offer`) and asks it (:meth:`torque`), on the sim clock when
@@ -22,8 +25,8 @@ from __future__ import annotations
 #: what :meth:`CommandSchedule.offer` says about a command
 ACCEPTED, STALE, FUTURE, LATE = "accepted", "stale", "future", "late"
 #: the kinds of torque :meth:`CommandSchedule.torque` returns, and the counter of each
-KINDS = {"initial": "initial_steps", "command": "on_time_steps", "late": "late_steps", "held": "held_steps",
-         "zero": "zero_torque_steps"}
+KINDS = {"initial": "initial_steps", "command": "on_time_steps", "planned": "planned_steps", "late": "late_steps",
+         "held": "held_steps", "zero": "zero_torque_steps"}
 
 
 class CommandSchedule:
@@ -45,15 +48,17 @@ class CommandSchedule:
         self.stamp = -self.period_ns            # the sample the applied command was computed from
         self.decided = -1                       # the last interval k decided
         self.got_command = False
+        self.plans: dict[int, tuple] = {}       # stamp -> its plan: u of the samples 1, 2, ... periods after
         self.n = counters if counters is not None else {}
         self.n.update({c: 0 for c in KINDS.values()})
         self.n.update(commands=0, stale_commands=0, future_commands=0, late_commands=0, dropped_commands=0,
                       deadlines=0, deadline_misses=0)
 
     # ------------------------------------------------------------------ input
-    def offer(self, stamp: int, u: float, current_ns: int) -> str:
+    def offer(self, stamp: int, u: float, current_ns: int, plan: tuple = ()) -> str:
         """A (valid, finite) command stamped ``stamp`` has arrived; the plant's latest sample is
-        ``current_ns``. Returns ACCEPTED, STALE (a sample whose command was applied or superseded,
+        ``current_ns``; ``plan``: the (finite) commands it predicts for the samples after it, one
+        period apart. Returns ACCEPTED, STALE (a sample whose command was applied or superseded,
         or a repetition), FUTURE (a sample not yet published) or LATE (accepted, but its interval
         has been decided already: it can only be held from now on)."""
         if stamp > current_ns:
@@ -64,6 +69,8 @@ class CommandSchedule:
             return STALE
         self.pending[stamp] = u
         self.got_command = True
+        if plan:
+            self.plans[stamp] = plan
         self.n["commands"] += 1
         if stamp + self.delay * self.period_ns <= self.decided * self.period_ns:
             self.n["late_commands"] += 1
@@ -97,19 +104,32 @@ class CommandSchedule:
         pend = self.pending
         if s in pend:
             u = pend.pop(s)
-            self._drop_before(s)
             self.u, self.stamp = u, s
+            self._drop_before(s)
             self.n["on_time_steps"] += 1
             return u, "command"
         self.n["deadline_misses"] += 1
         kind = "held"
+        plans = self.plans
+        if plans:
+            # the newest command before the one due (arrived late, or the one applied): if its plan
+            # has the sample due, that entry acts in place of the command that did not come
+            older = [t for t in pend if t < s] if pend else None
+            b = max(older) if older else self.stamp
+            plan = plans.get(b)
+            j = (s - b) // self.period_ns
+            if plan is not None and j <= len(plan):
+                self.u, self.stamp = plan[j - 1], b
+                self._drop_before(s)
+                kind = "planned"
+                pend = None
         if pend:
             older = [t for t in pend if t < s]
             if older:
                 t = max(older)
                 u = pend.pop(t)
-                self._drop_before(t)
                 self.u, self.stamp = u, t
+                self._drop_before(t)
                 kind = "late"
         age = k * self.period_ns - (self.stamp + self.delay * self.period_ns)
         if age > self.timeout_ns:
@@ -123,6 +143,10 @@ class CommandSchedule:
         for t in old:
             del self.pending[t]
         self.n["dropped_commands"] += len(old)
+        plans = self.plans
+        if plans:     # a plan is of use only while its command is the newest applied (or after it)
+            for t in [t for t in plans if t < self.stamp]:
+                del plans[t]
 
     def missing(self, k_end: int) -> list[int]:
         """Stamps of samples < k_end whose command has not arrived and is still awaited (sim

@@ -39,19 +39,21 @@ def scenario_delay(scenario: Scenario) -> int:
 
 def make_controller(scenario: Scenario, controller: str, config: str | None = None,
                     solver: str | None = None, control_delay: int | None = None,
-                    compensate_delay: bool = True):
+                    compensate_delay: bool = True, plan_horizon: int = 0):
     """The core controller for ``scenario``: ``"mpc"`` (``SwitchedMPC.from_scenario``) or ``"pi"``
     (``PIController.from_scenario``). ``control_delay`` (default: the scenario's) makes the MPC
     compensate that delay (unless ``compensate_delay`` is False); the PI uses the delayed command
-    as is."""
+    as is. ``plan_horizon``: the MPC's closed-loop plan (``SwitchedMPC.plan``)."""
     if controller == "pi":
         if solver is not None:
             raise ValueError("--solver applies to the MPC only")
+        if plan_horizon:
+            raise ValueError("a closed-loop plan (plan_horizon) is the MPC's only")
         return PIController.from_scenario(scenario, config)
     if controller == "mpc":
         N = scenario_delay(scenario) if control_delay is None else check_delay(control_delay)
         return SwitchedMPC.from_scenario(scenario, config, solver, control_delay=N,
-                                         compensate_delay=compensate_delay)
+                                         compensate_delay=compensate_delay, plan_horizon=plan_horizon)
     raise ValueError(f"controller = {controller!r}: must be one of {', '.join(CONTROLLERS)}")
 
 
