@@ -136,7 +136,35 @@ def bench_prediction(meas, u_ref, repeat, **_):
     return rows
 
 
-BENCHES = {"mpc": bench_mpc, "pi": bench_pi, "prediction": bench_prediction}
+def bench_plan(meas, u_ref, repeat, mpc_config="paper-tuned", M=8, **_):
+    """The MPC at delay 2 with its closed-loop plan (SwitchedMPC.plan, the node's command_plan M):
+    ``update`` and then ``plan()`` per step, timed together, against ``update`` alone in the same
+    pass (the variant's ``x update`` column is the ratio of the medians)."""
+    rows = []
+    tau = SAMPLE_PERIOD
+    for solver in ("daqp", "explicit", "explicit_c"):
+        ctrl = SwitchedMPC(mpc_config, solver=solver, control_delay=2, plan_horizon=M)
+        alone, both = [], []
+        for r in range(repeat + 1):              # the first pass warms up
+            ctrl.reset(0.0)
+            for k, (w_m, w_l, dth, w_ref, T_l) in enumerate(meas):
+                t0 = time.perf_counter_ns()
+                ctrl.update(k * tau, tau, w_m, w_l, dth, w_ref, T_l)
+                t1 = time.perf_counter_ns()
+                ctrl.plan()
+                t2 = time.perf_counter_ns()
+                if r:
+                    alone.append(t1 - t0)
+                    both.append(t2 - t0)
+        t, a = np.array(both) * 1e-3, np.array(alone) * 1e-3
+        rows.append({"controller": f"mpc + plan M={M}", "variant": solver, "median": float(np.median(t)),
+                     "p99": float(np.percentile(t, 99)), "max": float(t.max()), "steps": len(t),
+                     "max_du_vs_daqp": float("nan"), "fallbacks": ctrl.fallback_count,
+                     "solve_median": float(np.median(a)), "solve_p99": float(np.percentile(a, 99))})
+    return rows
+
+
+BENCHES = {"mpc": bench_mpc, "pi": bench_pi, "prediction": bench_prediction, "plan": bench_plan}
 
 
 def main(argv=None):
@@ -151,7 +179,8 @@ def main(argv=None):
     best = min(r["median"] for r in rows)
     print(f"per-step compute time on the {len(meas)} states of the paper benchmark "
           f"(x{args.repeat} passes; OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']})")
-    print("update = the whole controller step; solve = the QP solver / explicit point location alone")
+    print("update = the whole controller step; solve = the QP solver / explicit point location alone "
+          "(plan rows: update = update + plan(), solve = update alone, delay 2)")
     print(f"{'controller':<18} {'variant':<9} {'update med':>10} {'p99':>6} {'max':>6} {'x fastest':>9} "
           f"{'solve med':>9} {'p99':>6}  {'max|du| vs daqp':>15} {'fallbacks':>9}   [us]")
     for r in rows:

@@ -52,6 +52,10 @@ paper_fig3_steady`` runs every one on that scenario instead of paper_fig3):
     longnoaff-pi, -mpc        long-* as noaff-*; longpin-*: as pin-*
     hogpin-pi, -mpc           hogdelay-* with --pin-cpus
     hognoaff-pi, -mpc         hogdelay-* with cpu_affinity every CPU (as noaff-*)
+    plan-mpc, planc-mpc       paper-mpc with the closed-loop plan (--command-plan --plan, default 8);
+                              planc: with the explicit law in generated C
+    hogplan-mpc, hogplanc-mpc hog-mpc (default delay) with the plan; longhogplan-mpc, longhogplanc-mpc:
+                              longhog-mpc at the default delay with the plan
 
     .venv/bin/python bench/bench_wall.py [--runs ...] [--repeat R] [--json]
 
@@ -248,6 +252,11 @@ def fmt(r: dict) -> str:
     return s
 
 
+def plan_params(M: int, in_c: bool) -> dict:
+    """The controller's parameters of a *plan* set-up: command_plan M (and the explicit law in C)."""
+    return {"controller": dict({"command_plan": M}, **({"solver": "explicit_c"} if in_c else {}))}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", default=DEFAULT_RUNS)
@@ -258,6 +267,7 @@ def main(argv=None) -> int:
     ap.add_argument("--hog", type=float, default=0.2, help="share of each CPU the hog takes (hog-* runs)")
     ap.add_argument("--hog-delay", type=int, default=12,
                     help="hogdelay-* runs: the control delay [samples] (default 12: a deadline of 3 ms, past a 2 ms burst)")
+    ap.add_argument("--plan", type=int, default=8, help="*plan* runs: the MPC's command_plan [samples]")
     ap.add_argument("--scenario", default="paper_fig3", choices=("paper_fig3", "paper_fig3_steady"),
                     help="the scenario of every run (long runs: its profile, then held); default paper_fig3")
     ap.add_argument("--domain-id", type=int, default=int(os.environ.get("BENCH_DOMAIN_ID", "90")))
@@ -285,13 +295,16 @@ def main(argv=None) -> int:
         if setup in ("floor", "floornorec"):
             r = floor_run(a.floor_seconds, tmp, a.domain_id, recorder_fifo=int(kind or 0),
                           record=setup == "floor")
-        elif setup in ("long", "longdirect", "marginlong", "longhog", "longnoaff", "longpin"):
-            if setup == "longhog":
+        elif setup in ("long", "longdirect", "marginlong", "longhog", "longnoaff", "longpin", "longhogplan",
+                       "longhogplanc"):
+            if setup.startswith("longhog"):
                 procs = hog(a.hog, a.seconds_long + 60.0)
                 time.sleep(0.5)
             params = margin if setup == "marginlong" else None
             if setup == "longnoaff":
                 params = every_cpu()
+            if setup.startswith("longhogplan"):
+                params = plan_params(a.plan, setup.endswith("c"))
             try:
                 r = one_run(long_scenario(a.seconds_long, tmp, a.scenario), kind, tmp, a.domain_id,
                             record_batch=setup != "longdirect", node_params=params,
@@ -324,7 +337,11 @@ def main(argv=None) -> int:
                 kw["node_params"] = {"plant": {"wall_loop": "timer"}, "controller": {"trigger": "timer"}}
             elif setup == "margin":
                 kw["node_params"] = margin
-            elif setup in ("hog", "hogdelay", "hognoaff", "hogpin"):
+            elif setup in ("plan", "planc"):
+                kw["node_params"] = plan_params(a.plan, setup == "planc")
+            elif setup in ("hog", "hogdelay", "hognoaff", "hogpin", "hogplan", "hogplanc"):
+                if setup.startswith("hogplan"):
+                    kw["node_params"] = plan_params(a.plan, setup == "hogplanc")
                 if setup in ("hogdelay", "hognoaff", "hogpin"):
                     kw["delay"] = a.hog_delay
                 kw["pin_cpus"] = setup == "hogpin"

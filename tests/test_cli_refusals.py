@@ -52,6 +52,10 @@ BAD = [
     (["run", S, "--controller", "pi", "--out", "o", "--clock", "nope"], "--clock"),
     (["run", S, "--controller", "pi", "--out", "o", "--clock", "wall", "--control-delay", "0"], "--control-delay"),
     (["run", "dup.yaml", "--controller", "pi", "--out", "o"], "duplicate key"),
+    (["run", S, "--controller", "pi", "--out", "o", "--command-plan", "8"], "--command-plan: the MPC's only"),
+    (["run", S, "--controller", "mpc", "--out", "o", "--command-plan", "65"], "--command-plan 65: must be"),
+    (["run", S, "--controller", "mpc", "--out", "o", "--command-plan", "-1"], "--command-plan -1: must be"),
+    (["run", S, "--controller", "mpc", "--out", "o", "--command-plan", "x"], "--command-plan"),
     (["run", S, "--out", "o"], "--controller"),
     # replay
     (["replay", "nosuchbag"], "nosuchbag"),

@@ -42,6 +42,30 @@ def test_lockstep_with_delay_equals_offline(kind, delay, tmp_path):
     assert ctrl["samples"] == len(res.T_m)          # every command, also the N never applied
 
 
+def test_lockstep_with_a_plan_equals_offline_and_carries_the_offline_plans(tmp_path):
+    """command_plan: every command carries the plan of the offline controller (its joints
+    motor/plan/1..M), and the plan changes nothing in lockstep, where no command is ever missing."""
+    from backlash_tools.sim import make_controller
+    path = write_scenario(tmp_path / "short.yaml", duration=0.04)
+    M = 5
+    rec, plant, ctrl = run_loop(path, "mpc", controller_params={"control_delay": 2, "command_plan": M},
+                                control_delay=2)
+    sc = load_scenario(path)
+    res = simulate(sc, "mpc", control_delay=2)
+    compare(rec, res)
+    assert plant["planned_steps"] == 0 and plant["deadline_misses"] == 0
+    cmd = rec.by_stamp(T.MOTOR_TORQUE_COMMAND)
+    offline = make_controller(sc, "mpc", control_delay=2, plan_horizon=M)
+    offline.reset(sc.initial_state()[1])
+    w_ref, T_l = sc.reference_samples(), sc.load_torque_samples()
+    for k in range(sc.n_steps):
+        x = res.x[k]
+        offline.update(k * sc.period, sc.period, x[0], x[1], x[2] - x[3], w_ref[k], T_l[k])
+        m = cmd[k * PNS]
+        assert list(m.name) == ["motor"] + [T.PLAN_JOINT.format(j) for j in range(1, M + 1)]
+        assert tuple(m.effort[1:]) == offline.plan(), k
+
+
 @pytest.mark.parametrize("kind,delay", [("pi", 1), ("mpc", 2)])
 def test_run_sim_clock_with_delay_equals_backlash_sim(kind, delay, tmp_path):
     path = write_scenario(tmp_path / "short.yaml", duration=0.05)
@@ -63,8 +87,8 @@ def test_run_sim_clock_with_delay_equals_backlash_sim(kind, delay, tmp_path):
 
 
 # ------------------------------------------------------------------------------ wall tick logic
-def _cmd(stamp, u):
-    return serialize_message(T.motor_torque_command(stamp, u))
+def _cmd(stamp, u, plan=()):
+    return serialize_message(T.motor_torque_command(stamp, u, plan))
 
 
 class FakeClockPlant:
@@ -88,8 +112,8 @@ class FakeClockPlant:
     def tick(self, periods: float):
         self.node._wall_tick(int(periods * PNS))
 
-    def command(self, k, u):
-        self.node._on_command(_cmd(k * PNS, u))
+    def command(self, k, u, plan=()):
+        self.node._on_command(_cmd(k * PNS, u, plan))
 
 
 def test_wall_tick_logic_on_a_fake_clock():
@@ -129,6 +153,39 @@ def test_wall_tick_logic_on_a_fake_clock():
         assert list(p.plant.state) == list(ref.state)
         st = p.stats()
         assert st["deadline_met_share"] == pytest.approx(3 / 11) and st["tick_ticks"] == 11
+
+
+def test_a_missed_deadline_takes_the_plan_entry_on_a_fake_clock():
+    """A command's closed-loop plan (motor/plan/j): for a command that has not come at its tick the
+    plant applies the newest plan's entry for that sample (planned_steps), then holds its last; a
+    plan entry beyond max_torque or not finite refuses the command in one line, and the plant's
+    state is the exact plant stepped with what was applied."""
+    with Harness() as h:
+        f = FakeClockPlant(h, control_delay=1, steps=9, x0=[0.0] * 5, max_torque=10.0)
+        p = f.node
+        f.command(0, 1.0, (1.5, 2.0))
+        f.tick(1.05)                           # u_0
+        f.tick(2.05)                           # u_1 missing: the plan's entry 1
+        f.command(1, 9.0, (9.5,))              # late (its interval is decided) ...
+        f.tick(3.05)                           # ... u_2 missing: the late command's own plan
+        f.tick(4.05)                           # u_3 missing, no plan has it: u_1's plan's last held
+        f.command(4, 4.0, (4.5, float("nan")))     # refused: a plan entry not finite
+        f.command(4, 4.0, (4.5, 11.0))             # refused: beyond max_torque
+        assert p.n["rejected_commands"] == 2
+        f.command(4, 4.0, (4.5, 5.0))
+        for t in (5.05, 6.05, 7.05, 8.05, 9.05):
+            f.tick(t)
+        assert p.done
+        got = [(k, u, kind) for k, u, kind in f.kinds]
+        assert got == [(0, 0.0, "initial"), (1, 1.0, "command"), (2, 1.5, "planned"), (3, 9.5, "planned"),
+                       (4, 9.5, "held"), (5, 4.0, "command"), (6, 4.5, "planned"), (7, 5.0, "planned"),
+                       (8, 5.0, "held")]
+        assert p.n["planned_steps"] == 4 and p.n["deadline_misses"] == 6 and p.n["zero_torque_steps"] == 0
+        ref = BacklashPlant(p.plant.params, np.zeros(5))
+        for _k, u, _kind in got:
+            ref.step(u, 0.0, 250e-6)
+        assert list(p.plant.state) == list(ref.state)
+        assert p.stats()["planned_steps"] == 4
 
 
 def test_a_plant_catching_up_publishes_the_newest_sample_and_records_every_one():

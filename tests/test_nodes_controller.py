@@ -246,6 +246,39 @@ def test_the_node_tells_the_mpc_of_the_samples_it_skipped(harness):
     assert node.ctrl._memory()[2] == [u[4], u[4], u[9]]
 
 
+def test_with_a_plan_the_node_resumes_the_mpc_from_it_after_a_gap(harness):
+    """command_plan: each command carries the plan (motor/plan/1..M); after a gap the node calls
+    ``resume``, so the MPC's memory is that of the planned samples the plant applied, and its
+    committed torques are the plan's entries, not u_(k-1) held (compare the test above)."""
+    from backlash_mpc.mpc_node import MPCNode
+    h = harness
+    c = Client(h)
+    M = 6
+    node = h.add(MPCNode(context=h.ctx, parameter_overrides=params(control_delay=3, command_plan=M)))
+    _ready(h, c, node)
+    c.ref.publish(T.speed_reference(0, 50.0))
+    assert h.spin_until(lambda: node.ref.count == 1, 5)
+    for i, k in enumerate([0, 1, 2, 3, 4, 9]):
+        c.state(k)
+        assert h.spin_until(lambda: len(c.commands()) == i + 1, 10)
+    msgs = c.rec.by_stamp(T.MOTOR_TORQUE_COMMAND)
+    assert all(list(m.name) == ["motor"] + [f"motor/plan/{j}" for j in range(1, M + 1)] for m in msgs.values())
+    plan4 = tuple(msgs[4 * PNS].effort[1:])
+    # the plant applied plan4's entries for samples 5 to 8: the last N acting are u_7, u_8 planned, u_9
+    assert node.ctrl._memory()[2] == [plan4[2], plan4[3], msgs[9 * PNS].effort[0]]
+    assert plan4[2] != plan4[3] or plan4[3] != msgs[4 * PNS].effort[0]      # not a held u_4
+
+
+def test_command_plan_is_refused_in_one_line_where_it_cannot_be(harness):
+    from backlash_common.parameters import NodeConfigError
+    from backlash_mpc.mpc_node import MPCNode
+    with pytest.raises(NodeConfigError, match=r"^parameter 'command_plan' = 65: must be >= 0 and <= 64 samples$"):
+        MPCNode(context=harness.ctx, parameter_overrides=params(command_plan=65))
+    with pytest.raises(NodeConfigError, match="command_plan = 4: plan_horizon >= 1 needs compensate_delay"):
+        MPCNode(context=harness.ctx, parameter_overrides=params(command_plan=4, control_delay=2,
+                                                               compensate_delay=False))
+
+
 def _unanswered_pi(h, prefix: str, topics, **over):
     """A PI node in a namespace of its own (a reader of another test's process that died keeps
     matching its topics until its DDS lease expires) whose sample 0, sent three times, has not been

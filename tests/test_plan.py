@@ -31,7 +31,9 @@ def test_a_plan_after_every_sample_changes_no_command(solver, delay):
     us = []
     for k in range(sc.n_steps):
         us.append(ctrl.update(k * P, P, *_samples(ref, k), w_ref[k], T_l[k]))
+        info = vars(ctrl.info).copy()
         plan = ctrl.plan()
+        assert vars(ctrl.info) == info and ctrl.info.mode_code == ref.ctrl_mode[k]
         assert len(plan) == M and all(np.isfinite(plan))
     assert np.array_equal(np.array(us), ref.T_cmd)          # bit for bit: the plan restored everything
     assert ctrl.steps == sc.n_steps and ctrl.fallback_count == int(ref.fallback.sum())

@@ -14,12 +14,14 @@ from rclpy.serialization import serialize_message
 from backlash_common import topics as T
 from backlash_common.cdr import (decode_joint_state, parse_joint_states_raw, parse_measured_joint_states_raw,
                                  parse_motor_torque_command_raw)
+from backlash_common.command_plan import parse_motor_torque_command_plan_raw
 from backlash_common.profile_sync import FOREVER_NS, ProfileSync, checked_profile_value, horizon_message
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
-names = st.lists(st.sampled_from(["motor", "load", "x", "", "motor ", "ℳ"]), max_size=4)
+names = st.lists(st.sampled_from(["motor", "load", "x", "", "motor ", "ℳ", "motor/plan/1", "motor/plan/2",
+                                  "motor/plan/01", "motor/plan/0", "motor/plan/"]), max_size=4)
 arrays = st.lists(floats, max_size=4)
 
 
@@ -40,7 +42,7 @@ def _plant_bytes(k=3, vals=(0.1, 0.2, 1.0, 2.0, 0.5, -0.5)):
 
 
 PARSERS = [parse_joint_states_raw, parse_measured_joint_states_raw, parse_motor_torque_command_raw,
-           decode_joint_state]
+           parse_motor_torque_command_plan_raw, decode_joint_state]
 
 
 def _check_outcome(fn, raw):
@@ -56,6 +58,8 @@ def _check_outcome(fn, raw):
         _, th_m, th_l, w_m, w_l, T_m, T_l = out
         assert all(math.isfinite(v) for v in (th_m, w_m, T_m))
         assert all(math.isfinite(v) or math.isnan(v) for v in (th_l, w_l, T_l))
+    elif fn is parse_motor_torque_command_plan_raw:
+        assert math.isfinite(out[1]) and isinstance(out[2], tuple) and all(math.isfinite(v) for v in out[2])
     elif fn is not decode_joint_state:
         assert all(math.isfinite(v) for v in out[1:])
     return out
@@ -102,6 +106,28 @@ def test_arbitrary_joint_states_exact_or_refused(m):
             assert (th_m, th_l) == (m.position[nm.index("motor")], m.position[nm.index("load")])
         elif fn is parse_motor_torque_command_raw:
             assert out[1] == m.effort[nm.index("motor")]
+        elif fn is parse_motor_torque_command_plan_raw:
+            assert out[1] == m.effort[nm.index("motor")]
+            plan = [n for n in nm if n.startswith("motor/plan/")]
+            assert out[2] == tuple(m.effort[nm.index(f"motor/plan/{j}")] for j in range(1, len(plan) + 1))
+
+
+@SETTINGS
+@given(u=floats, plan=st.lists(floats, min_size=1, max_size=4), data=st.data())
+def test_a_controllers_plan_command_parses_exactly_or_is_refused_also_mutated(u, plan, data):
+    """The controller node's own layout with a plan (the fast path once seen): the command and
+    every entry exactly, or MessageError if one is not finite; mutated bytes parse or are refused."""
+    raw = serialize_message(T.motor_torque_command(250_000, u, plan))
+    for _ in range(2):                   # the second time through the layout the first one built
+        out = _check_outcome(parse_motor_torque_command_plan_raw, raw)
+        ok = math.isfinite(u) and all(math.isfinite(v) for v in plan)
+        assert (out is not None) == ok
+        if ok:
+            assert out == (250_000, u, tuple(plan))
+    raw = bytearray(raw)
+    for _ in range(data.draw(st.integers(1, 4))):
+        raw[data.draw(st.integers(0, len(raw) - 1))] = data.draw(st.integers(0, 255))
+    _check_outcome(parse_motor_torque_command_plan_raw, bytes(raw))
 
 
 def test_duplicate_names_and_unnormalised_stamps_are_refused_with_their_reason():

@@ -6,7 +6,8 @@ what must hold whatever the timing is checked from the bag):
 - the commands are the offline controller (delay-compensating MPC) fed with the recorded samples
   it computed (those that queued up behind a late one are skipped, counted);
 - each interval's torque is the command due (of sample k-N), a held or late earlier command, the
-  initial torque, or zero where the watchdog says so; never NaN;
+  initial torque, or zero where the watchdog says so (with ``--command-plan``: or the entry for
+  sample k-N of an earlier command's plan, every plan the offline controller's); never NaN;
 - up to the first missed deadline the run is ``backlash sim --control-delay 2`` bit for bit;
 - ``backlash analyze`` shows the same accounting for the bag."""
 import json
@@ -25,15 +26,15 @@ from support import marked_env, read_bag, run_cli, stack_processes, write_scenar
 
 pytestmark = pytest.mark.ros
 
-RT_KEYS = ("control_delay", "samples", "deadlines", "deadline_misses", "deadline_met_share", "zero_torque_steps",
+RT_KEYS = ("control_delay", "samples", "deadlines", "deadline_misses", "deadline_met_share", "zero_torque_steps", "planned_steps",
            "tick_jitter_median", "tick_jitter_p99", "round_trip_median", "round_trip_p99", "plant_cpu_per_period",
            "controller_cpu_per_period", "steal")
 
 
-@pytest.mark.parametrize("kind,margin", [("pi", 0.0), ("mpc", 40e-6)])
-def test_wall_run_semantics(kind, margin, tmp_path):
+@pytest.mark.parametrize("kind,margin,plan", [("pi", 0.0, 0), ("mpc", 40e-6, 0), ("mpc", 0.0, 8)])
+def test_wall_run_semantics(kind, margin, plan, tmp_path):
     """(The MPC's run with a wake margin: the plant busy-waits the last 40 us before each tick;
-    the same semantics.)"""
+    the same semantics. With a closed-loop plan: the node resumes from it after a gap.)"""
     path = write_scenario(tmp_path / "short.yaml", duration=0.1)
     sc = load_scenario(path)
     n, pns, N = sc.n_steps, sc.period_ns, 2
@@ -42,7 +43,8 @@ def test_wall_run_semantics(kind, margin, tmp_path):
     # semantics only: --no-realtime, so that parallel test runs never compete at SCHED_FIFO (the
     # real-time settings are checked in test_run.py::test_run_wall_clock)
     p = run_cli(["run", str(path), "--controller", kind, "--clock", "wall", "--no-realtime", "--out", str(out),
-                 "--json"] + (["--wake-margin", repr(margin)] if margin else []), env=marked_env(marker))
+                 "--json"] + (["--wake-margin", repr(margin)] if margin else [])
+                + (["--command-plan", str(plan)] if plan else []), env=marked_env(marker))
     assert p.returncode == 0, p.stderr[-3000:]
     m = json.loads(p.stdout)
     # a tick more than catchup_publish periods late publishes only the newest of the samples it
@@ -79,17 +81,24 @@ def test_wall_run_semantics(kind, margin, tmp_path):
     assert computed[0] >= 0 and computed[-1] < n * pns and len(computed) == len(set(computed))
     assert n - len(computed) == m["controller"]["skipped_samples"] + unpub
     u = {s: cmd[s][0].effort[0] for s in computed}
-    ctrl = make_controller(sc, kind, control_delay=N)
+    plans = {s: tuple(cmd[s][0].effort[1:]) for s in computed}
+    assert all(cmd[s][0].name == ["motor"] + [f"motor/plan/{j}" for j in range(1, plan + 1)] for s in computed)
+    ctrl = make_controller(sc, kind, control_delay=N, plan_horizon=plan)
     ctrl.reset(u_init)
     w_ref = sc.reference_samples()
     last = None
     for s in computed:
         k = s // pns
-        if last is not None and k - last > 1 and isinstance(ctrl, Skippable):
-            ctrl.skip(k - last - 1)                  # as the node: the plant held u_(k-1) over the gap
+        if last is not None and k - last > 1:        # as the node: the plant applied the plan of
+            if plan:                                 # u_(k-1) over the gap, or held it
+                ctrl.resume(k - last - 1)
+            elif isinstance(ctrl, Skippable):
+                ctrl.skip(k - last - 1)
         last = k
         w_m, w_l, th_m, th_l = x[k]                  # a computed sample was published
         assert ctrl.update(k * sc.period, sc.period, w_m, w_l, th_m - th_l, w_ref[k], T_l[k]) == u[s], k
+        if plan:
+            assert ctrl.plan() == plans[s], k
     # each interval's torque: the command due, or an earlier one held / applied late, or zero
     zero = m["plant"].get("zero_torque_steps", 0)
     first_miss = None
@@ -103,9 +112,11 @@ def test_wall_run_semantics(kind, margin, tmp_path):
         if u.get((k - N) * pns) == a:
             continue
         first_miss = k if first_miss is None else first_miss
-        earlier = [v for s, v in u.items() if s < (k - N) * pns]
+        due = (k - N) * pns
+        earlier = [v for s, v in u.items() if s < due]
+        planned = [plans[s][(due - s) // pns - 1] for s in plans if s < due and (due - s) // pns <= len(plans[s])]
         held = eff[k][0] if k in eff else u_init
-        assert a == held or a in earlier or a == u_init or (a == 0.0 and zero), (k, a)
+        assert a == held or a in earlier or a in planned or a == u_init or (a == 0.0 and zero), (k, a)
     # up to the first miss: backlash sim --control-delay 2, bit for bit
     res = simulate(sc, kind, control_delay=N)
     upto = n if first_miss is None else first_miss

@@ -59,7 +59,7 @@ from sensor_msgs.msg import JointState
 from . import topics as T
 from .cdr import ControllerStateCdr, CdrTemplate, parse_joint_states_raw, parse_measured_joint_states_raw
 from .diagnostics import diag_array, diag_status, flatten
-from .controller import Skippable
+from .controller import Planning, Skippable
 from .input_subscription import InputSubscription
 from . import node_parameters as N
 from .managed_node import ManagedNode, declare_once
@@ -310,6 +310,11 @@ class ControllerNode(Refusals, ManagedNode):
             self.sub_horizon = InputSubscription(self, ProfileHorizon, R.PROFILE_HORIZON, self._on_horizon,
                                        on_error=self._refuser("rejected_reference"))
         self._t_cmd = CdrTemplate(T.motor_torque_command(0, 0.0), [("effort", 0)])
+        # a Planning core with a horizon: every command carries its plan (topics.PLAN_JOINT)
+        M = getattr(self.ctrl, "plan_horizon", 0) if isinstance(self.ctrl, Planning) else 0
+        self._planning = M > 0
+        self._t_plan = (CdrTemplate(T.motor_torque_command(0, 0.0, (0.0,) * M), [("effort", j) for j in range(M + 1)])
+                        if M else None)
         self._t_state = ControllerStateCdr(self.period_ns)
         # build the fast layout of joint_states now, not at the first sample (milliseconds)
         parse_joint_states_raw(CdrTemplate(T.joint_states(0, [0.0] * 5, 0.0, 0.0), [("position", 0)]).pack(0, 0.0))
@@ -589,10 +594,14 @@ class ControllerNode(Refusals, ManagedNode):
         t0 = time.perf_counter()
         try:
             last = self.last_stamp
-            if last >= 0 and s - last > self.period_ns and isinstance(self.ctrl, Skippable):
-                # samples skipped since the last command (or failed): the plant holds that one
-                # over their intervals, and a predicting controller must know
-                self.ctrl.skip((s - last) // self.period_ns - 1)
+            if last >= 0 and s - last > self.period_ns:
+                # samples skipped since the last command (or failed): the plant applies that one's
+                # plan over their intervals (command_plan), else holds it, and a predicting
+                # controller must know
+                if self._planning:
+                    self.ctrl.resume((s - last) // self.period_ns - 1)
+                elif isinstance(self.ctrl, Skippable):
+                    self.ctrl.skip((s - last) // self.period_ns - 1)
             if self.sensed:
                 u = self.ctrl.sample(s, t, self.period, y, w_ref, T_l, self.load.value_at)
             else:
@@ -614,7 +623,11 @@ class ControllerNode(Refusals, ManagedNode):
         if u > self.max_torque or u < -self.max_torque:
             self.n["clamped_outputs"] += 1
             u = self.max_torque if u > 0 else -self.max_torque
-        cmd = self._t_cmd.pack(s, u)
+        plan = self.ctrl.plan() if self._planning else ()
+        if plan and all(-self.max_torque <= v <= self.max_torque for v in plan):
+            cmd = self._t_plan.pack(s, u, *plan)
+        else:                    # none yet, or one the plant would refuse: the command alone
+            cmd = self._t_cmd.pack(s, u)
         self.pub_cmd.publish(cmd)
         self._last_cmd = cmd
         prev = self.u_init if self._last_u is None else self._last_u   # u_{k-1}, for delta_u

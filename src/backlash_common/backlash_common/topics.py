@@ -302,12 +302,20 @@ def gear_events(ns: int, events) -> GearEvents:
                   relative_speed=float(e.relative_speed)) for e in events])
 
 
-def motor_torque_command(ns: int, T_m: float) -> JointState:
+#: the name of entry j (1, 2, ...) of a command's closed-loop plan: the command the controller
+#: predicts for the sample j periods after the command's own (docs/INTERFACES.md)
+PLAN_JOINT = "motor/plan/{}"
+
+
+def motor_torque_command(ns: int, T_m: float, plan=()) -> JointState:
+    """The command of sample ``ns``: joint ``motor``, effort T_m; with a closed-loop ``plan``
+    (u_{k+1}, ...) one more joint per entry, ``motor/plan/1``, ...."""
     m = JointState()
     m.header.stamp = stamp(ns)
-    m.name = ["motor"]
-    m.effort = [float(T_m)]
+    m.name = ["motor"] + [PLAN_JOINT.format(j + 1) for j in range(len(plan))]
+    m.effort = [float(T_m)] + [float(u) for u in plan]
     return m
+
 
 
 def speed_reference(ns: int, w_ref: float) -> JointState:

@@ -205,6 +205,10 @@ class SwitchedMPC:
                              f"dtheta={dtheta!r}, w_ref={w_ref!r}, T_l={T_l!r}")
         if self.plan_horizon:
             self._keep(time, w_m, w_l, dtheta, w_ref, T_l)
+        return self._step(time, w_m, w_l, dtheta, w_ref, T_l)
+
+    def _step(self, time, w_m, w_l, dtheta, w_ref, T_l) -> float:
+        """``update`` after its checks (floats, finite; also each planned sample of :meth:`plan`)."""
         if self._c is not None:          # explicit_c: the whole step in the generated C
             return self._c.step(self, time, w_m, w_l, dtheta, w_ref, T_l)
         if self._gap is not None:        # gap_estimator: the laws on the estimated gap
@@ -280,28 +284,31 @@ class SwitchedMPC:
         t, z0, z1, z2, w_ref, T_l = smp
         mem = self._memory()
         info, fb, steps = self.info, self.fallback_count, self.steps
+        saved = (info.mode, info.mode_code, info.fallback, info.du, info.time)   # _record writes in place
         ring = mem[2]
         # the torque over each interval from t_k: u_{k-N}, u_{k-N+1}, ..., u_k, then the plan's
         applied = [self._applied] + ring if ring is not None else [mem[0]]
-        step, tau, update = self._model.step, self.tau, self.update
-        out, mems = [], []
-        self.plan_horizon = 0            # the planned updates keep no sample of their own
+        model, tau, update = self._model.step, self.tau, self._step
+        c, sw = self._c, self._switch
+        out, flanks = [], []
         by_code = self._by_code
         if self._plan_by_code is not None:
             self._by_code = self._plan_by_code
         try:
             for j in range(M):
-                z0, z1, z2 = step(z0, z1, z2, applied[j], T_l)
-                u = update(t + (j + 1) * tau, tau, z0, z1, z2, w_ref, T_l)
+                z0, z1, z2 = model(z0, z1, z2, applied[j], T_l)
+                u = update(t + (j + 1) * tau, z0, z1, z2, w_ref, T_l)
                 applied.append(u)
                 out.append(u)
-                mems.append(self._memory())
+                flanks.append(c.state.flank if c is not None else sw.flank)
         finally:
-            self.plan_horizon = M
             self._by_code = by_code
             self._set_memory(*mem)
-            self.info, self.fallback_count, self.steps = info, fb, steps
-        self._planned = mems
+            self.fallback_count, self.steps = fb, steps
+            self.info = info
+            info.mode, info.mode_code, info.fallback, info.du, info.time = saved
+        # the memory after planned sample j: (u, flank, the last N torques), made only by resume
+        self._planned = (out, flanks, applied if ring is not None else None, len(ring) if ring is not None else 0)
         return tuple(out)
 
     def resume(self, n: int) -> None:
@@ -310,14 +317,14 @@ class SwitchedMPC:
         plan, after its last, then :meth:`skip` for the rest: the plant holds its last entry). No
         plan: :meth:`skip`."""
         n = int(n)
-        mems = self._planned
         if n <= 0:
             return
-        if not mems:
+        if not self._planned:
             self.skip(n)
             return
-        m = min(n, len(mems))
-        self._set_memory(*mems[m - 1])
+        out, flanks, applied, N = self._planned
+        m = min(n, len(out))
+        self._set_memory(out[m - 1], flanks[m - 1], applied[m + 1:m + 1 + N] if applied is not None else None)
         self._planned = ()
         self.steps += m
         if n > m:

@@ -4,8 +4,9 @@ Topics, clocks and the handling of bad input are those of
 :class:`backlash_common.controller_node.ControllerNode`. Parameters, on top of the common ones:
 ``config`` (named configuration or YAML path; default the scenario's ``mpc.config`` or
 paper-tuned) and ``solver`` (daqp, osqp, explicit; default the scenario's ``mpc.solver`` or
-daqp) and ``compensate_delay`` (with ``control_delay`` N >= 1, predict the state N samples
-ahead; default true). With a scenario the controller is built by ``SwitchedMPC.from_scenario``,
+daqp), ``compensate_delay`` (with ``control_delay`` N >= 1, predict the state N samples
+ahead; default true) and ``command_plan`` (M: the closed-loop plan each command carries,
+``SwitchedMPC.plan``; default 0). With a scenario the controller is built by ``SwitchedMPC.from_scenario``,
 exactly as ``backlash sim`` builds it (plant parameters of the scenario, tau = its period, the
 node's control delay).
 The design (and, for the explicit law, the region computation or cache load) happens in
@@ -35,6 +36,8 @@ from .controller import SOLVER_NAMES, SwitchedMPC
 
 NODE_NAME = "mpc"
 SOLVERS = SOLVER_NAMES
+#: the longest closed-loop plan (command_plan), 16 ms at 4 kHz: a plan longer than a stall is idle work
+MAX_PLAN = 64
 #: when a live change of the MPC takes effect (descriptions)
 SWAP = "; a change is redesigned off the loop and swapped in at a sample boundary"
 
@@ -54,6 +57,11 @@ def node_params(scenario=None) -> tuple:
         P("compensate_delay", True, "with control_delay N >= 1: predict the state N samples ahead with the "
           "design model and the committed torques, and control that (false: control the measured state, "
           "as if there were no delay)" + SWAP, live=True),
+        P("command_plan", 0, "M >= 1: every command carries this controller's closed-loop plan of the next M "
+          "samples (its law on its design model from the sample, w_ref and T_l held; joints motor/plan/1..M), "
+          "which the plant applies for a command that does not come in time, and after such an outage the "
+          "controller resumes from the plan; costs M more law evaluations per sample (docs/BENCHMARKS.md); "
+          "needs compensate_delay; 0: none", unit="samples", ge=0, le=MAX_PLAN),
     )
 
 
@@ -83,7 +91,8 @@ class MPCNode(ControllerNode):
 
     def build_controller(self, scenario, values):
         try:
-            kw = dict(control_delay=self.delay, compensate_delay=values["compensate_delay"])
+            kw = dict(control_delay=self.delay, compensate_delay=values["compensate_delay"],
+                      plan_horizon=values["command_plan"])
             cfg = design_config(values)
             if scenario is not None:
                 core = SwitchedMPC.from_scenario(scenario, cfg, values["solver"], **kw)
@@ -91,9 +100,13 @@ class MPCNode(ControllerNode):
                 core = SwitchedMPC(cfg, plant_params=None, tau=self.period, solver=values["solver"], **kw)
         except (ConfigError, ValueError, FileNotFoundError) as exc:
             raise NodeConfigError(f"parameters config = {values['config']!r}, config_overrides = "
-                                  f"{values['config_overrides']!r}, solver = {values['solver']!r}: {exc}") from None
+                                  f"{values['config_overrides']!r}, solver = {values['solver']!r}, command_plan = "
+                                  f"{values['command_plan']}: {exc}") from None
 
         def plan(v):                 # the callback's check: every field of the configuration
+            if v["command_plan"] and self.delay and not v["compensate_delay"]:
+                raise ValueError(f"compensate_delay = false: command_plan = {v['command_plan']} needs the delay "
+                                 "prediction (set command_plan 0 at start to control without it)")
             return load_config(design_config(v)), v["solver"], v["compensate_delay"]
 
         # live: redesigned off the loop (a worker thread on the wall clock), swapped in at a sample

@@ -25,8 +25,9 @@ Wall clock: the plant's tick is the sampling clock. Tick k is at t0 + k * period
 (``wall_loop`` deadline: the process's own loop sleeps to absolute deadlines and takes pending
 commands without an executor; timer: a 4 kHz rclpy timer, also what an in-process node gets). At
 tick k the plant publishes x_k, applies the command of sample k-N if it has arrived (the deadline
-is met), otherwise the newest that has arrived or the one it holds (a deadline miss, counted), and
-steps to x_{k+1}. Zero torque only once the held command has outlived its interval by more than
+is met), otherwise (a deadline miss, counted) the entry for that sample of the newest closed-loop
+plan that came with a command (the MPC's ``command_plan``), else the newest command that has arrived
+or the one it holds, and steps to x_{k+1}. Zero torque only once the held command has outlived its interval by more than
 ``command_timeout``: a stale-command watchdog (default 0.1 s, as drives' and ros2_control's
 command timeouts: it detects a controller that stopped, not a late sample). Ticks that came late
 are caught up (at most ``max_catchup`` per tick; every sample is published, of a catch-up longer
@@ -53,6 +54,7 @@ from backlash_common import topics as T
 from backlash_common.cdr import (CdrTemplate, ClockTemplate, GearStateCdr, gear_events_cdr,
                                  parse_motor_torque_command_raw)
 from backlash_common.command_gate import CommandGate
+from backlash_common.command_plan import parse_motor_torque_command_plan_raw
 from backlash_common.diagnostics import diag_array, diag_status, flatten
 from backlash_common.input_subscription import InputSubscription
 from backlash_common import node_parameters as N
@@ -580,12 +582,15 @@ class PlantNode(Refusals, ManagedNode):
             return
         recv = time.monotonic_ns() if recv is None else recv
         try:
-            s, u = parse_motor_torque_command_raw(raw)
+            s, u, plan = parse_motor_torque_command_plan_raw(raw)
         except T.MessageError as exc:
             self._reject("rejected_commands", f"command refused: {exc}", exc.reason)
             return
-        if abs(u) > self.max_torque:
-            self._reject("rejected_commands", f"command refused: T_m = {u!r} N m exceeds max_torque = "
+        if abs(u) > self.max_torque or (plan and max(map(abs, plan)) > self.max_torque):
+            what = "T_m" if abs(u) > self.max_torque else next(
+                T.PLAN_JOINT.format(j + 1) for j, v in enumerate(plan) if abs(v) > self.max_torque)
+            v = u if what == "T_m" else plan[int(what.rsplit("/", 1)[1]) - 1]
+            self._reject("rejected_commands", f"command refused: {what} = {v!r} N m exceeds max_torque = "
                                               f"{self.max_torque:g} N m", T.OUT_OF_RANGE)
             return
         gate = self.gate
@@ -601,7 +606,7 @@ class PlantNode(Refusals, ManagedNode):
         if not self.started or self.done:
             self.n["stale_commands"] += 1
             return
-        r = self.sched.offer(s, u, self.t_ns)
+        r = self.sched.offer(s, u, self.t_ns, plan)
         if not self.sim and not self.armed and self.sched.got_command:
             self._arm(time.monotonic_ns())
         if r == LATE and self._throttle("late"):

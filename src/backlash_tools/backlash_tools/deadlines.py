@@ -7,8 +7,9 @@ host's CPU steal):
 - ``control_delay`` N: the command computed from sample k acts over [t_{k+N}, t_{k+N+1});
 - ``samples`` (in the bag) and ``expected_samples``;
 - ``deadlines`` (intervals k >= N, each of which should get the command of sample k-N),
-  ``deadline_misses`` (that command had not arrived at tick k: the plant held the last one, or
-  applied a newer late one) and ``deadline_met_share``;
+  ``deadline_misses`` (that command had not arrived at tick k: the plant applied the entry of
+  the newest closed-loop plan for it, ``planned_steps``, or held the last one, or applied a newer
+  late one) and ``deadline_met_share``;
 - ``zero_torque_steps`` and ``watchdog_trips`` (the command held had outlived its interval by more
   than command_timeout);
 - ``tick_jitter_median`` / ``_p99`` / ``_max`` [s]: how late the plant's ticks (its sampling
@@ -40,7 +41,8 @@ from backlash_common import topics as T
 
 #: the keys of a summary, in the order they are printed
 KEYS = ("control_delay", "samples", "expected_samples", "deadlines", "deadline_misses", "deadline_met_share",
-        "zero_torque_steps", "watchdog_trips", "held_steps", "late_steps", "late_commands", "missed_periods",
+        "zero_torque_steps", "watchdog_trips", "planned_steps", "held_steps", "late_steps", "late_commands",
+        "missed_periods",
         "dropped_periods", "tick_jitter_median", "tick_jitter_p99", "tick_jitter_max", "round_trip_median",
         "round_trip_p99", "plant_cpu_per_period", "plant_cpu_share", "controller_cpu_per_period",
         "controller_cpu_share", "controller_backlog_max", "controller_skipped_samples", "steal", "period")
@@ -58,7 +60,7 @@ def summary(plant: dict, controller: dict, period: float, *, steal=None, samples
     d = {"control_delay": p.get("control_delay", c.get("control_delay")), "period": period,
          "samples": samples, "expected_samples": expected_samples}
     for k in ("deadlines", "deadline_misses", "deadline_met_share", "zero_torque_steps", "watchdog_trips",
-              "held_steps", "late_steps", "late_commands", "missed_periods", "dropped_periods",
+              "planned_steps", "held_steps", "late_steps", "late_commands", "missed_periods", "dropped_periods",
               "tick_jitter_median", "tick_jitter_p99", "tick_jitter_max"):
         d[k] = p.get(k)
     d["round_trip_median"] = p.get("latency_median")
@@ -100,6 +102,8 @@ def format_lines(d: dict) -> list[str]:
     if _num(d.get("deadlines")):
         met = d["deadlines"] - (d.get("deadline_misses") or 0)
         head += f"; deadlines met {met}/{d['deadlines']} ({_pct(d.get('deadline_met_share'))})"
+    if _num(d.get("planned_steps")) and d["planned_steps"]:
+        head += f" ({d['planned_steps']} missed ones from a plan)"
     head += f"; zero-torque steps {d.get('zero_torque_steps', '-')}"
     lines.append(head)
     prt = d.get("plant_realtime") or {}

@@ -2,7 +2,7 @@
 
     backlash run SCENARIO --controller mpc|pi [--config NAME] [--solver NAME] [--clock sim|wall]
                  [--control-delay N] --out BAG_DIR [--json] [--timeout S] [--domain-id N] [--logs DIR]
-                 [--pin-cpus] [--no-realtime] [--wake-margin S] [--namespace NS]
+                 [--pin-cpus] [--no-realtime] [--wake-margin S] [--command-plan M] [--namespace NS]
 
 Starts ``recorder_node`` (bag ``BAG_DIR``), ``profile_node``, the controller node and
 ``plant_node``, runs the scenario to its end and stops them (``launch.py``; processes, clean-up
@@ -83,6 +83,11 @@ def parser() -> argparse.ArgumentParser:
                    help="wall clock: the plant sleeps to S seconds before each tick's deadline and "
                         "busy-waits the rest (its node parameter wake_margin; e.g. 40e-6 trades CPU for "
                         "tick jitter, docs/BENCHMARKS.md; default 0: sleep to the deadline)")
+    p.add_argument("--command-plan", type=int, default=None, metavar="M",
+                   help="MPC: every command carries the controller's closed-loop plan of the next M samples, "
+                        "which the plant applies for a command that does not come in time (its node parameter "
+                        "command_plan; wall clock: the paper's claims held under 20 %% steal at delay 2, "
+                        "docs/BENCHMARKS.md; default 0: none)")
     p.add_argument("--no-record", action="store_true", help=argparse.SUPPRESS)   # benchmarks
     return p
 
@@ -121,6 +126,17 @@ def main(argv=None) -> int:
         except NodeConfigError:
             raise ConfigError(f"--wake-margin {args.wake_margin!r}: must be {WAKE_MARGIN.constraints()}") from None
         node_params = {"plant": {"wake_margin": args.wake_margin}}
+    if args.command_plan is not None:
+        if args.controller != "mpc":
+            raise ConfigError("--command-plan: the MPC's only (--controller mpc)")
+        from backlash_common.parameters import NodeConfigError
+        from backlash_mpc.mpc_node import node_params as mpc_params
+        spec = next(q for q in mpc_params() if q.name == "command_plan")
+        try:
+            spec.check(args.command_plan)
+        except NodeConfigError:
+            raise ConfigError(f"--command-plan {args.command_plan!r}: must be {spec.constraints()}") from None
+        node_params = dict(node_params or {}, controller={"command_plan": args.command_plan})
 
     def progress(text):
         if not args.json:
