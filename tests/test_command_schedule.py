@@ -131,3 +131,18 @@ def test_a_plan_keeps_the_watchdog_of_the_command_that_carried_it():
     # more than 3 periods: the plan does not extend it
     assert [s.torque(k) for k in range(2, 7)] == [(2.0, "planned"), (3.0, "planned"), (3.0, "held"),
                                                   (0.0, "zero"), (0.0, "zero")]
+
+
+def test_a_late_command_whose_plan_ends_before_the_sample_due_lends_its_last_entry():
+    """Seen on the wall clock under a hog: a command published, then held up in its process for
+    longer than its plan. Its own torque is for a sample long past; its plan's last entry is what
+    it meant for the latest sample it planned."""
+    s = CommandSchedule(2, PNS, 100 * PNS, u_init=0.0)
+    s.torque(0), s.torque(1)
+    s.offer(0, 1.0, current_ns=0, plan=(1.1, 1.2))
+    assert [s.torque(k) for k in (2, 3, 4, 5)] == [(1.0, "command"), (1.1, "planned"), (1.2, "planned"),
+                                                   (1.2, "held")]
+    assert s.offer(PNS, 2.0, current_ns=5 * PNS, plan=(2.1, 2.2)) == LATE      # of sample 1, at tick 5
+    assert s.torque(6) == (2.2, "late")            # due: sample 4; not u_1 = 2.0
+    assert s.torque(7) == (2.2, "held")
+    assert s.n["late_steps"] == 1

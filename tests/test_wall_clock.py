@@ -114,7 +114,8 @@ def test_wall_run_semantics(kind, margin, plan, tmp_path):
         first_miss = k if first_miss is None else first_miss
         due = (k - N) * pns
         earlier = [v for s, v in u.items() if s < due]
-        planned = [plans[s][(due - s) // pns - 1] for s in plans if s < due and (due - s) // pns <= len(plans[s])]
+        # an earlier plan's entry for sample k-N, or its last (a late command whose plan ended before)
+        planned = [plans[s][min((due - s) // pns, len(plans[s])) - 1] for s in plans if s < due and plans[s]]
         held = eff[k][0] if k in eff else u_init
         assert a == held or a in earlier or a in planned or a == u_init or (a == 0.0 and zero), (k, a)
     # up to the first miss: backlash sim --control-delay 2, bit for bit

@@ -10,7 +10,8 @@ at the start of interval k (its tick k), :meth:`CommandSchedule.torque` for the 
 - else a deadline miss: the entry for sample k-N of the newest closed-loop plan that has arrived
   (``"planned"``: a command may carry the controller's predicted commands of the samples after
   its own, ``Planning``), else the newest command that has arrived since (of a sample before k-N,
-  so late; ``"late"``) or, if none, the torque held from the interval before (``"held"``);
+  so late; ``"late"``; with a plan that ends before k-N, that plan's last entry) or, if none, the
+  torque held from the interval before (``"held"``);
 - but zero torque (``"zero"``) once the command that would be held has outlived its own interval
   by more than ``timeout_ns`` (``command_timeout``): a stale-command watchdog, not a deadline
   detector. With no command at all the initial torque counts as the command of sample -1; a plan
@@ -122,6 +123,13 @@ class CommandSchedule:
                 self.u, self.stamp = plan[j - 1], b
                 self._drop_before(s)
                 kind = "planned"
+                pend = None
+            elif plan is not None and older:
+                # a late command whose plan ends before the sample due: the plan's last entry is
+                # the torque it meant for the latest sample, not its own (long past) command
+                self.u, self.stamp = plan[-1], b
+                self._drop_before(s)
+                kind = "late"
                 pend = None
         if pend:
             older = [t for t in pend if t < s]
