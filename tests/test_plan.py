@@ -127,9 +127,12 @@ def test_resume_takes_up_the_memory_of_the_planned_samples(n):
     for e in (c, d):
         e.reset(1.0)
         e.update(0.0, P, 1.0, 1.0, 0.0, 2.0, 0.0)
+    c.plan()                               # ... nor with a plan of an earlier sample
+    for e in (c, d):
+        e.update(P, P, 1.0, 1.0, 0.0, 2.0, 0.0)
     c.resume(2)
     d.skip(2)
-    assert c.update(3 * P, P, 1.0, 1.0, 0.0, 2.0, 0.0) == d.update(3 * P, P, 1.0, 1.0, 0.0, 2.0, 0.0)
+    assert c.update(4 * P, P, 1.0, 1.0, 0.0, 2.0, 0.0) == d.update(4 * P, P, 1.0, 1.0, 0.0, 2.0, 0.0)
 
 
 def test_a_plan_is_refused_where_it_cannot_be_made():

@@ -180,7 +180,7 @@ class SwitchedMPC:
         self.steps = 0
         self.info = MPCInfo()
         # plan(): the last update's sample (time, w_m, w_l, dtheta, w_ref, T_l) and the torque
-        # over its interval (u_{k-N}), and the memory after each planned sample (resume)
+        # over its interval (u_{k-N}); resume(): what the last plan went through
         self._sample = None
         self._applied = u
         self._planned = ()
@@ -262,6 +262,7 @@ class SwitchedMPC:
         """What :meth:`plan` starts from: sample k and the torque over [t_k, t_k+1) (u_{k-N}, the
         oldest committed torque, about to leave the ring; with N = 0, u_k: set by plan)."""
         self._sample = (time, w_m, w_l, dtheta, w_ref, T_l)
+        self._planned = ()                # a plan from an earlier sample is no longer the plant's
         c = self._c
         if c is not None:
             st = c.state
@@ -276,8 +277,8 @@ class SwitchedMPC:
         the torques the plant applies over [t_k, t_{k+M}) (the committed ones, then u_k, then the
         plan's own), w_ref and T_l held at t_k (a step of either cannot be foreseen). The memory
         (u_{k-1}, switching, committed torques, counters, info) is that after sample k again
-        afterwards, so a plan changes no later ``update``; the memory after each planned sample is
-        kept for :meth:`resume`. () before the first update."""
+        afterwards, so a plan changes no later ``update``; what :meth:`resume` needs of each planned
+        sample is kept (until the next ``update``). () before the first update."""
         M, smp = self.plan_horizon, self._sample
         if not M or smp is None:
             return ()
