@@ -228,19 +228,24 @@ def test_mpc_node_standalone(harness):
     assert {m.mode for _, m in cs} <= {1, -1, 2, -2}
 
 
-def test_the_node_tells_the_mpc_of_the_samples_it_skipped(harness):
-    """A gap in the samples the node computes (skipped on the wall clock, never come): the node
-    calls ``skip`` first, so the delay compensation predicts over the command the plant holds."""
+def _mpc_with_a_gap(h, **over):
+    """An MPC node (delay 3) given samples 0-4, then 9: (client, node) once all six are answered."""
     from backlash_mpc.mpc_node import MPCNode
-    h = harness
     c = Client(h)
-    node = h.add(MPCNode(context=h.ctx, parameter_overrides=params(control_delay=3)))
+    node = h.add(MPCNode(context=h.ctx, parameter_overrides=params(control_delay=3, **over)))
     _ready(h, c, node)
     c.ref.publish(T.speed_reference(0, 50.0))
     assert h.spin_until(lambda: node.ref.count == 1, 5)
     for i, k in enumerate([0, 1, 2, 3, 4, 9]):
         c.state(k)
         assert h.spin_until(lambda: len(c.commands()) == i + 1, 10)
+    return c, node
+
+
+def test_the_node_tells_the_mpc_of_the_samples_it_skipped(harness):
+    """A gap in the samples the node computes (skipped on the wall clock, never come): the node
+    calls ``skip`` first, so the delay compensation predicts over the command the plant holds."""
+    c, node = _mpc_with_a_gap(harness)
     u = {s // PNS: v for s, v in c.commands()}
     # u_4 held over the intervals of samples 5 to 8, then u_9: the last N acting are u_4, u_4, u_9
     assert node.ctrl._memory()[2] == [u[4], u[4], u[9]]
@@ -250,17 +255,8 @@ def test_with_a_plan_the_node_resumes_the_mpc_from_it_after_a_gap(harness):
     """command_plan: each command carries the plan (motor/plan/1..M); after a gap the node calls
     ``resume``, so the MPC's memory is that of the planned samples the plant applied, and its
     committed torques are the plan's entries, not u_(k-1) held (compare the test above)."""
-    from backlash_mpc.mpc_node import MPCNode
-    h = harness
-    c = Client(h)
     M = 6
-    node = h.add(MPCNode(context=h.ctx, parameter_overrides=params(control_delay=3, command_plan=M)))
-    _ready(h, c, node)
-    c.ref.publish(T.speed_reference(0, 50.0))
-    assert h.spin_until(lambda: node.ref.count == 1, 5)
-    for i, k in enumerate([0, 1, 2, 3, 4, 9]):
-        c.state(k)
-        assert h.spin_until(lambda: len(c.commands()) == i + 1, 10)
+    c, node = _mpc_with_a_gap(harness, command_plan=M)
     msgs = c.rec.by_stamp(T.MOTOR_TORQUE_COMMAND)
     assert all(list(m.name) == ["motor"] + [f"motor/plan/{j}" for j in range(1, M + 1)] for m in msgs.values())
     plan4 = tuple(msgs[4 * PNS].effort[1:])

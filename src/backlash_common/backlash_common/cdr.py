@@ -266,7 +266,6 @@ def parse_motor_torque_command_raw(raw: bytes):
     return s, T.finite(_named_raw(names, eff, "motor", "effort", M), f"{M} T_m")
 
 
-
 class ClockTemplate:
     """rosgraph_msgs/Clock as CDR bytes: encapsulation header, sec, nanosec."""
 

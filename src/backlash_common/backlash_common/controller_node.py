@@ -624,7 +624,7 @@ class ControllerNode(Refusals, ManagedNode):
             self.n["clamped_outputs"] += 1
             u = self.max_torque if u > 0 else -self.max_torque
         plan = self.ctrl.plan() if self._planning else ()
-        if plan and all(-self.max_torque <= v <= self.max_torque for v in plan):
+        if plan and max(map(abs, plan)) <= self.max_torque:     # (finite: the controller's outputs)
             cmd = self._t_plan.pack(s, u, *plan)
         else:                    # none yet, or one the plant would refuse: the command alone
             cmd = self._t_cmd.pack(s, u)

@@ -317,7 +317,6 @@ def motor_torque_command(ns: int, T_m: float, plan=()) -> JointState:
     return m
 
 
-
 def speed_reference(ns: int, w_ref: float) -> JointState:
     m = JointState()
     m.header.stamp = stamp(ns)

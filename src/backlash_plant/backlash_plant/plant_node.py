@@ -26,9 +26,9 @@ Wall clock: the plant's tick is the sampling clock. Tick k is at t0 + k * period
 commands without an executor; timer: a 4 kHz rclpy timer, also what an in-process node gets). At
 tick k the plant publishes x_k, applies the command of sample k-N if it has arrived (the deadline
 is met), otherwise (a deadline miss, counted) the entry for that sample of the newest closed-loop
-plan that came with a command (the MPC's ``command_plan``), else the newest command that has arrived
-or the one it holds, and steps to x_{k+1}. Zero torque only once the held command has outlived its interval by more than
-``command_timeout``: a stale-command watchdog (default 0.1 s, as drives' and ros2_control's
+plan that came with a command (the MPC's ``command_plan``), else the newest command that has
+arrived or the one it holds, and steps to x_{k+1}. Zero torque only once the held command has
+outlived its interval by more than ``command_timeout``: a stale-command watchdog (default 0.1 s, as drives' and ros2_control's
 command timeouts: it detects a controller that stopped, not a late sample). Ticks that came late
 are caught up (at most ``max_catchup`` per tick; every sample is published, of a catch-up longer
 than ``catchup_publish`` only the newest max(1, N - 1)). gear_state goes out
@@ -586,10 +586,10 @@ class PlantNode(Refusals, ManagedNode):
         except T.MessageError as exc:
             self._reject("rejected_commands", f"command refused: {exc}", exc.reason)
             return
-        if abs(u) > self.max_torque or (plan and max(map(abs, plan)) > self.max_torque):
-            what = "T_m" if abs(u) > self.max_torque else next(
-                T.PLAN_JOINT.format(j + 1) for j, v in enumerate(plan) if abs(v) > self.max_torque)
-            v = u if what == "T_m" else plan[int(what.rsplit("/", 1)[1]) - 1]
+        mt = self.max_torque
+        if abs(u) > mt or (plan and max(map(abs, plan)) > mt):
+            what, v = ("T_m", u) if abs(u) > mt else next(
+                (T.PLAN_JOINT.format(j + 1), v) for j, v in enumerate(plan) if abs(v) > mt)
             self._reject("rejected_commands", f"command refused: {what} = {v!r} N m exceeds max_torque = "
                                               f"{self.max_torque:g} N m", T.OUT_OF_RANGE)
             return

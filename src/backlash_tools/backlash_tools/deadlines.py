@@ -42,8 +42,7 @@ from backlash_common import topics as T
 #: the keys of a summary, in the order they are printed
 KEYS = ("control_delay", "samples", "expected_samples", "deadlines", "deadline_misses", "deadline_met_share",
         "zero_torque_steps", "watchdog_trips", "planned_steps", "held_steps", "late_steps", "late_commands",
-        "missed_periods",
-        "dropped_periods", "tick_jitter_median", "tick_jitter_p99", "tick_jitter_max", "round_trip_median",
+        "missed_periods", "dropped_periods", "tick_jitter_median", "tick_jitter_p99", "tick_jitter_max", "round_trip_median",
         "round_trip_p99", "plant_cpu_per_period", "plant_cpu_share", "controller_cpu_per_period",
         "controller_cpu_share", "controller_backlog_max", "controller_skipped_samples", "steal", "period")
 
