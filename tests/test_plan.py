@@ -51,19 +51,20 @@ def _crosses(p, zs):
     return len(set(side)) > 1
 
 
-@pytest.mark.parametrize("delay", [0, 2])
-def test_the_plan_is_the_law_on_the_design_model_from_the_sample(delay):
+@pytest.mark.parametrize("delay,solver", [(0, "daqp"), (2, "daqp"), (2, "explicit_c")])
+def test_the_plan_is_the_law_on_the_design_model_from_the_sample(delay, solver):
     """An independent second controller, without a plan, fed the design model's states from x_k
     (numpy) under the torques the plant applies (u_{k-N}, ..., then its own): its commands are the
-    plan, at samples in contact and in the gap (k picked where no flank is crossed)."""
+    plan, at samples in contact and in the gap (k picked where no flank is crossed). explicit_c
+    with a delay plans in the generated C (backlash_mpc_plan)."""
     sc = load_scenario("paper_fig3")
     p = sc.plant
-    ref = simulate(sc, "mpc", control_delay=delay)
+    ref = simulate(sc, "mpc", solver=solver, control_delay=delay)
     w_ref, T_l, P = sc.reference_samples(), sc.load_torque_samples(), sc.period
     checked = set()
     for k in (150, 250, 700, 1200):
-        a = make_controller(sc, "mpc", control_delay=delay, plan_horizon=M)
-        b = make_controller(sc, "mpc", control_delay=delay)
+        a = make_controller(sc, "mpc", solver=solver, control_delay=delay, plan_horizon=M)
+        b = make_controller(sc, "mpc", solver=solver, control_delay=delay)
         for c in (a, b):
             c.reset(sc.initial_state()[1])
         for j in range(k + 1):
@@ -88,16 +89,17 @@ def test_the_plan_is_the_law_on_the_design_model_from_the_sample(delay):
     assert len(checked) >= 2            # in contact and in the gap
 
 
+@pytest.mark.parametrize("solver", ["daqp", "explicit_c"])
 @pytest.mark.parametrize("n", [1, 3, M, M + 3])
-def test_resume_takes_up_the_memory_of_the_planned_samples(n):
+def test_resume_takes_up_the_memory_of_the_planned_samples(n, solver):
     """After resume(n), the next command is that of a controller that computed the planned samples
     itself (on the plan's states) and then, beyond the plan, held its last command (skip)."""
     sc = load_scenario("paper_fig3")
     delay, k = 2, 240                                 # just before a landing: the memory matters
-    ref = simulate(sc, "mpc", control_delay=delay)
+    ref = simulate(sc, "mpc", solver=solver, control_delay=delay)
     w_ref, T_l, P = sc.reference_samples(), sc.load_torque_samples(), sc.period
-    a = make_controller(sc, "mpc", control_delay=delay, plan_horizon=M)
-    b = make_controller(sc, "mpc", control_delay=delay, plan_horizon=M)
+    a = make_controller(sc, "mpc", solver=solver, control_delay=delay, plan_horizon=M)
+    b = make_controller(sc, "mpc", solver=solver, control_delay=delay, plan_horizon=M)
     for c in (a, b):
         c.reset(sc.initial_state()[1])
         for j in range(k + 1):
@@ -147,3 +149,24 @@ def test_a_plan_is_refused_where_it_cannot_be_made():
     c = SwitchedMPC(plant_params=PlantParams(), plan_horizon=3)
     assert c.plan() == ()                  # no sample yet
     assert SwitchedMPC(plant_params=PlantParams()).plan() == ()
+
+
+def test_the_generated_c_plans_what_the_python_loop_plans():
+    """explicit_c with a delay plans in C (backlash_mpc_plan, on a copy of its state); the same
+    controller planning through the generic loop (the reduced model in Python, one C update per
+    planned sample) gives the same plan, bit for bit, at every sample of the paper's run."""
+    sc = load_scenario("paper_fig3")
+    ref = simulate(sc, "mpc", solver="explicit_c", control_delay=2)
+    a = make_controller(sc, "mpc", solver="explicit_c", control_delay=2, plan_horizon=M)
+    b = make_controller(sc, "mpc", solver="explicit_c", control_delay=2, plan_horizon=M)
+    assert a._c.can_plan
+    b._c._plan = None                      # the generic loop
+    assert not b._c.can_plan
+    w_ref, T_l, P = sc.reference_samples(), sc.load_torque_samples(), sc.period
+    for c in (a, b):
+        c.reset(sc.initial_state()[1])
+    for k in range(sc.n_steps):
+        ua = a.update(k * P, P, *_samples(ref, k), w_ref[k], T_l[k])
+        ub = b.update(k * P, P, *_samples(ref, k), w_ref[k], T_l[k])
+        assert ua == ub == ref.T_cmd[k]
+        assert a.plan() == b.plan(), k

@@ -56,7 +56,7 @@ double backlash_mpc_law(int mode, const double *x, backlash_mpc_info *info);
 
 /* sizeof(backlash_mpc_state), for bindings that declare the struct themselves. */
 int backlash_mpc_state_bytes(void);
-
+@PLAN_DECL@
 #endif /* BACKLASH_MPC_H */
 """
 
@@ -289,7 +289,7 @@ double backlash_mpc_update(backlash_mpc_state *s, double w_m, double w_l, double
     s->mode = code;
 @COMMIT_DELAY@    return u;
 }
-"""
+@PLAN@"""
 
 SELECT_PAPER = r"""    code = e_l > 0.0 ? -2 : 2;                  /* rule: paper */
 """

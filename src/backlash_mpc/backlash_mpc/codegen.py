@@ -42,7 +42,7 @@ from .config import load_config
 from .design import CONTROLLERS, design
 from .explicit import TOL_LOCATE, _qp_fingerprint, cache_key, explicit_laws
 
-CODEGEN_VERSION = 1
+CODEGEN_VERSION = 2
 FILES = ("backlash_mpc.h", "backlash_mpc.c")
 _SIZES = {"double": 8, "short": 2, "unsigned short": 2, "unsigned char": 1}
 
@@ -253,7 +253,7 @@ def _delay_code(p: PlantParams, tau: float, N: int, tab: _Tables) -> dict:
     """The delay-compensation snippets (delay.DelayPredictor in C); empty for N = 0."""
     if N == 0:
         return {"STATE_DELAY": "", "INIT_DELAY": "", "PREDICT": "", "CALL_PREDICT": "",
-                "COMMIT_DELAY": ""}
+                "COMMIT_DELAY": "", "PLAN_DECL": "", "PLAN": ""}
     from backlash_plant.model import design_model_zoh
     from .delay import SUBSTEPS
     for s, mode in ((1, "positive_contact"), (0, "backlash"), (-1, "negative_contact")):
@@ -268,6 +268,8 @@ def _delay_code(p: PlantParams, tau: float, N: int, tab: _Tables) -> dict:
         "PREDICT": _PREDICT.replace("@N@", str(N)).replace("@K@", str(SUBSTEPS)),
         "CALL_PREDICT": "    bm_predict(s, &w_m, &w_l, &dtheta, T_l);\n",
         "COMMIT_DELAY": f"    s->ring[s->ring_pos] = u;\n    s->ring_pos = (s->ring_pos + 1) % {N};\n",
+        "PLAN_DECL": _PLAN_DECL,
+        "PLAN": _PLAN,
     }
 
 
@@ -290,35 +292,72 @@ static void bm_pred_step(const double *M, double *z, double u, double T_l)
     z[2] = y2;
 }
 
+/* delay.ReducedModel.step: z one sample on under u, T_l */
+static void bm_pred_one(double *z, double u, double T_l)
+{
+    double y[3];
+    int i;
+    const double *M = bm_mode(z[2], bm_pred_pos, bm_pred_gap, bm_pred_neg);
+    y[0] = z[0];
+    y[1] = z[1];
+    y[2] = z[2];
+    bm_pred_step(M, y, u, T_l);
+    if (@K@ > 1 && bm_mode(y[2], bm_pred_pos, bm_pred_gap, bm_pred_neg) != M) {
+        y[0] = z[0];      /* a flank crossed within this sample: step it again in K parts */
+        y[1] = z[1];
+        y[2] = z[2];
+        for (i = 0; i < @K@; ++i)
+            bm_pred_step(bm_mode(y[2], bm_part_pos, bm_part_gap, bm_part_neg), y, u, T_l);
+    }
+    z[0] = y[0];
+    z[1] = y[1];
+    z[2] = y[2];
+}
+
 static void bm_predict(const backlash_mpc_state *s, double *w_m, double *w_l, double *dtheta,
                        double T_l)
 {
-    double z[3], y[3];
-    int j, i;
+    double z[3];
+    int j;
     z[0] = *w_m;
     z[1] = *w_l;
     z[2] = *dtheta;
-    for (j = 0; j < @N@; ++j) {
-        double u = s->ring[(s->ring_pos + j) % @N@];
-        const double *M = bm_mode(z[2], bm_pred_pos, bm_pred_gap, bm_pred_neg);
-        y[0] = z[0];
-        y[1] = z[1];
-        y[2] = z[2];
-        bm_pred_step(M, y, u, T_l);
-        if (@K@ > 1 && bm_mode(y[2], bm_pred_pos, bm_pred_gap, bm_pred_neg) != M) {
-            y[0] = z[0];      /* a flank crossed within this sample: step it again in K parts */
-            y[1] = z[1];
-            y[2] = z[2];
-            for (i = 0; i < @K@; ++i)
-                bm_pred_step(bm_mode(y[2], bm_part_pos, bm_part_gap, bm_part_neg), y, u, T_l);
-        }
-        z[0] = y[0];
-        z[1] = y[1];
-        z[2] = y[2];
-    }
+    for (j = 0; j < @N@; ++j)
+        bm_pred_one(z, s->ring[(s->ring_pos + j) % @N@], T_l);
     *w_m = z[0];
     *w_l = z[1];
     *dtheta = z[2];
+}
+"""
+
+_PLAN_DECL = r"""
+/* The closed-loop plan (SwitchedMPC.plan): after the update of sample k with the measurement
+ * (w_m, w_l, dtheta, w_ref, T_l), and u_applied = u_(k-N) (the committed torque that acted over
+ * [t_k, t_k+1) and left the ring in that update), out[j] = u_(k+1+j), j < M: this law on the
+ * reduced model stepped from the measurement under the torques the plant applies, w_ref and T_l
+ * held. s is left as it was; flanks[j] (may be NULL): the switching memory after out[j]. */
+void backlash_mpc_plan(const backlash_mpc_state *s, double w_m, double w_l, double dtheta,
+                       double w_ref, double T_l, double u_applied, int M, double *out, int *flanks);
+"""
+
+_PLAN = r"""
+void backlash_mpc_plan(const backlash_mpc_state *s, double w_m, double w_l, double dtheta,
+                       double w_ref, double T_l, double u_applied, int M, double *out, int *flanks)
+{
+    backlash_mpc_state c = *s;
+    double z[3], a = u_applied, next;
+    int j;
+    z[0] = w_m;
+    z[1] = w_l;
+    z[2] = dtheta;
+    for (j = 0; j < M; ++j) {
+        bm_pred_one(z, a, T_l);
+        next = c.ring[c.ring_pos];   /* the torque over the interval after this one */
+        out[j] = backlash_mpc_update(&c, z[0], z[1], z[2], w_ref, T_l);
+        if (flanks)
+            flanks[j] = c.flank;
+        a = next;
+    }
 }
 """
 

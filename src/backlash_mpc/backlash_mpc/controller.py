@@ -283,6 +283,11 @@ class SwitchedMPC:
         if not M or smp is None:
             return ()
         t, z0, z1, z2, w_ref, T_l = smp
+        c = self._c
+        if c is not None and c.can_plan:      # the whole plan in the generated C, on a copy of its state
+            out, flanks = c.plan(z0, z1, z2, w_ref, T_l, self._applied, M)
+            self._planned = (out, flanks)
+            return tuple(out)
         mem = self._memory()
         info, fb, steps = self.info, self.fallback_count, self.steps
         saved = (info.mode, info.mode_code, info.fallback, info.du, info.time)   # _record writes in place
@@ -290,7 +295,7 @@ class SwitchedMPC:
         # the torque over each interval from t_k: u_{k-N}, u_{k-N+1}, ..., u_k, then the plan's
         applied = [self._applied] + ring if ring is not None else [mem[0]]
         model, tau, update = self._model.step, self.tau, self._step
-        c, sw = self._c, self._switch
+        sw = self._switch
         out, flanks = [], []
         by_code = self._by_code
         if self._plan_by_code is not None:
@@ -308,8 +313,7 @@ class SwitchedMPC:
             self.fallback_count, self.steps = fb, steps
             self.info = info
             info.mode, info.mode_code, info.fallback, info.du, info.time = saved
-        # the memory after planned sample j: (u, flank, the last N torques), made only by resume
-        self._planned = (out, flanks, applied if ring is not None else None, len(ring) if ring is not None else 0)
+        self._planned = (out, flanks)      # resume: the memory after planned sample j
         return tuple(out)
 
     def resume(self, n: int) -> None:
@@ -323,9 +327,12 @@ class SwitchedMPC:
         if not self._planned:
             self.skip(n)
             return
-        out, flanks, applied, N = self._planned
+        out, flanks = self._planned
         m = min(n, len(out))
-        self._set_memory(out[m - 1], flanks[m - 1], applied[m + 1:m + 1 + N] if applied is not None else None)
+        ring = self._memory()[2]          # u_{k-N+1} .. u_k: no update since the plan
+        # the torques over the intervals from t_{k+1}: those, then the plan's; the last N acting
+        # after planned sample m are the committed ones then
+        self._set_memory(out[m - 1], flanks[m - 1], (ring + out)[m:m + len(ring)] if ring is not None else None)
         self._planned = ()
         self.steps += m
         if n > m:

@@ -143,6 +143,13 @@ class CExplicitMPC:
         self._law = lib.backlash_mpc_law
         self._x = (d * 6)()
         self._info = Info()
+        self._plan = None
+        if self.generated.control_delay:     # backlash_mpc_plan: generated with the delay prediction
+            lib.backlash_mpc_plan.argtypes = [ctypes.POINTER(self.State), d, d, d, d, d, d, ctypes.c_int,
+                                              ctypes.POINTER(d), ctypes.POINTER(ctypes.c_int)]
+            lib.backlash_mpc_plan.restype = None
+            self._plan = lib.backlash_mpc_plan
+        self._plan_out = None
         self.init(0.0)
 
     def init(self, u_prev: float) -> None:
@@ -158,6 +165,21 @@ class CExplicitMPC:
         st = self.state
         mpc._record(st.mode, st.info.status >= 2, u, st.du, time)
         return u
+
+    @property
+    def can_plan(self) -> bool:
+        """Whether the library has ``backlash_mpc_plan`` (a compensated delay N >= 1)."""
+        return self._plan is not None
+
+    def plan(self, w_m, w_l, dtheta, w_ref, T_l, u_applied: float, M: int) -> tuple[list, list]:
+        """``backlash_mpc_plan``: (u_{k+1..k+M}, the flank after each) after the update of sample k
+        with that measurement; ``u_applied`` = u_{k-N}. The state is left as it was."""
+        buf = self._plan_out
+        if buf is None or len(buf[0]) != M:
+            buf = self._plan_out = ((ctypes.c_double * M)(), (ctypes.c_int * M)())
+        out, flanks = buf
+        self._plan(self._ref, w_m, w_l, dtheta, w_ref, T_l, u_applied, M, out, flanks)
+        return out[:], flanks[:]
 
     def law(self, code: int, x) -> tuple[float, Info]:
         """Delta u_k of controller ``code`` (+1, -1, +2, -2) at its parameter x, and the info."""

@@ -88,8 +88,9 @@ def parser() -> argparse.ArgumentParser:
                         "which the plant applies for a command that does not come in time (its node parameter "
                         "command_plan; default 0: none). Measured on this 2-vCPU VM, wall clock, delay 2, under a "
                         "hog taking 20 %% of each CPU in 2 ms bursts: with --solver explicit_c and M = 16 the "
-                        "paper's claims held in 10 of 10 runs and a 60 s run, against 0 of 19 without; it costs "
-                        "M law evaluations per sample (explicit_c: about 3 us each), docs/BENCHMARKS.md")
+                        "paper's claims held in 13 of 13 runs and a 60 s run, against 0 of 19 without; it costs "
+                        "M law evaluations per sample (explicit_c, in its C: 4 us for M = 16; DAQP 8 us each), "
+                        "docs/BENCHMARKS.md")
     p.add_argument("--no-record", action="store_true", help=argparse.SUPPRESS)   # benchmarks
     return p
 
