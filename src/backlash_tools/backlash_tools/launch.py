@@ -375,13 +375,18 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
                           and graph.subscribers(N.PROFILE_HORIZON) >= n_h
                           and all(graph.subscribers(t) >= direct for t in rec_topics)),
                  "the recorder, controller and plant nodes", orch, deadline)
-        # the profile, then the plant: every node is active before the plant's first sample
-        for r in ("profile", "plant"):
-            if not graph.transition({r: managed[r]}, "activate", orch, deadline)[r]:
-                raise RunError(f"{r} did not activate:\n{orch.children[r].tail()}")
-        states = graph.get_states(managed, orch, deadline)
+        # the profile, then the plant: every node is active before the plant's first sample. The
+        # others' states are checked before the plant's activation: a short run's plant can finish
+        # and exit (exit_when_done) before a check after it is answered (seen on a slow host: a
+        # 40-step run was done while get_state was still waiting for its service)
+        if not graph.transition({"profile": managed["profile"]}, "activate", orch, deadline)["profile"]:
+            raise RunError(f"profile did not activate:\n{orch.children['profile'].tail()}")
+        others = {r: managed[r] for r in ("controller", "profile")}
+        states = graph.get_states(others, orch, deadline)
         if any(v != "active" for v in states.values()):
             raise RunError(f"not every node is active: {states}")
+        if not graph.transition({"plant": managed["plant"]}, "activate", orch, deadline)["plant"]:
+            raise RunError(f"plant did not activate:\n{plant.tail()}")
         graph.close()
         graph = None
         if progress:
