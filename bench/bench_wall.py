@@ -55,7 +55,8 @@ paper_fig3_steady`` runs every one on that scenario instead of paper_fig3):
     plan-mpc, planc-mpc       paper-mpc with the closed-loop plan (--command-plan --plan, default 8);
                               planc: with the explicit law in generated C
     hogplan-mpc, hogplanc-mpc hog-mpc (default delay) with the plan; longhogplan-mpc, longhogplanc-mpc:
-                              longhog-mpc at the default delay with the plan
+                              longhog-mpc at the default delay with the plan; longplanc-mpc: long-mpc
+                              with the plan in C
 
     .venv/bin/python bench/bench_wall.py [--runs ...] [--repeat R] [--json]
 
@@ -296,14 +297,14 @@ def main(argv=None) -> int:
             r = floor_run(a.floor_seconds, tmp, a.domain_id, recorder_fifo=int(kind or 0),
                           record=setup == "floor")
         elif setup in ("long", "longdirect", "marginlong", "longhog", "longnoaff", "longpin", "longhogplan",
-                       "longhogplanc"):
+                       "longhogplanc", "longplanc"):
             if setup.startswith("longhog"):
                 procs = hog(a.hog, a.seconds_long + 60.0)
                 time.sleep(0.5)
             params = margin if setup == "marginlong" else None
             if setup == "longnoaff":
                 params = every_cpu()
-            if setup.startswith("longhogplan"):
+            if setup.startswith("longhogplan") or setup == "longplanc":
                 params = plan_params(a.plan, setup.endswith("c"))
             try:
                 r = one_run(long_scenario(a.seconds_long, tmp, a.scenario), kind, tmp, a.domain_id,
