@@ -18,7 +18,12 @@ Each run reports, from the nodes' own counters (``backlash_tools.deadlines``) an
 Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog; ``--scenario
 paper_fig3_steady`` runs every one on that scenario instead of paper_fig3):
 
-    paper-pi, paper-mpc       paper_fig3 (0.4 s), defaults: delay 2, real-time scheduling
+    paper-pi, paper-mpc       paper_fig3 (0.4 s), defaults: delay 2, real-time scheduling; the MPC
+                              with the node's defaults (DAQP, no plan)
+    default-mpc               paper-mpc with the solver and plan `backlash run --clock wall` chooses
+                              (backlash_tools.wall_defaults: explicit_c, command_plan 16, given a C
+                              compiler); hogdefault-mpc, longdefault-mpc, longhogdefault-mpc: the
+                              same in hog-mpc, long-mpc and longhogplan-mpc
     delay1-pi, delay1-mpc     the same with --control-delay 1
     explicitc-mpc             paper-mpc with the explicit law in generated C (solver:=explicit_c)
     direct-pi, direct-mpc     the recorder with readers of its own on the per-sample topics (as
@@ -258,6 +263,18 @@ def plan_params(M: int, in_c: bool) -> dict:
     return {"controller": dict({"command_plan": M}, **({"solver": "explicit_c"} if in_c else {}))}
 
 
+def cli_params(kind: str, scenario: Path) -> dict | None:
+    """The controller's parameters of a *default* set-up: the solver and plan ``backlash run
+    --clock wall`` gives ``kind`` on ``scenario`` (backlash_tools.wall_defaults)."""
+    from backlash_common.scenario import load_scenario
+    from backlash_tools.wall_defaults import resolve
+    c = resolve(load_scenario(scenario), kind, "wall")
+    if c.note:
+        print(f"note: {c.note}", file=sys.stderr)
+    p = {k: v for k, v in (("solver", c.solver), ("command_plan", c.command_plan)) if v is not None}
+    return {"controller": p} if p else None
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", default=DEFAULT_RUNS)
@@ -297,7 +314,7 @@ def main(argv=None) -> int:
             r = floor_run(a.floor_seconds, tmp, a.domain_id, recorder_fifo=int(kind or 0),
                           record=setup == "floor")
         elif setup in ("long", "longdirect", "marginlong", "longhog", "longnoaff", "longpin", "longhogplan",
-                       "longhogplanc", "longplanc"):
+                       "longhogplanc", "longplanc", "longdefault", "longhogdefault"):
             if setup.startswith("longhog"):
                 procs = hog(a.hog, a.seconds_long + 60.0)
                 time.sleep(0.5)
@@ -306,6 +323,8 @@ def main(argv=None) -> int:
                 params = every_cpu()
             if setup.startswith("longhogplan") or setup == "longplanc":
                 params = plan_params(a.plan, setup.endswith("c"))
+            if setup.endswith("default"):
+                params = cli_params(kind, paper)
             try:
                 r = one_run(long_scenario(a.seconds_long, tmp, a.scenario), kind, tmp, a.domain_id,
                             record_batch=setup != "longdirect", node_params=params,
@@ -340,9 +359,13 @@ def main(argv=None) -> int:
                 kw["node_params"] = margin
             elif setup in ("plan", "planc"):
                 kw["node_params"] = plan_params(a.plan, setup == "planc")
-            elif setup in ("hog", "hogdelay", "hognoaff", "hogpin", "hogplan", "hogplanc"):
+            elif setup == "default":
+                kw["node_params"] = cli_params(kind, paper)
+            elif setup in ("hog", "hogdelay", "hognoaff", "hogpin", "hogplan", "hogplanc", "hogdefault"):
                 if setup.startswith("hogplan"):
                     kw["node_params"] = plan_params(a.plan, setup == "hogplanc")
+                if setup == "hogdefault":
+                    kw["node_params"] = cli_params(kind, paper)
                 if setup in ("hogdelay", "hognoaff", "hogpin"):
                     kw["delay"] = a.hog_delay
                 kw["pin_cpus"] = setup == "hogpin"

@@ -22,7 +22,7 @@ pytestmark = pytest.mark.ros
 #: metrics that depend on wall time or on how the run was made, not on the trajectory
 WALL_KEYS = {"real_time_factor", "wall_time", "bag", "total_wall_time", "steps_per_second", "clock",
              "samples", "steps", "plant", "controller", "label", "namespace", "control_delay", "real_time",
-             "pinned_cpus"}
+             "pinned_cpus", "solver", "command_plan"}
 
 
 def same_metrics(a, b):

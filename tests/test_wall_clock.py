@@ -21,6 +21,7 @@ from backlash_common.controller import Skippable
 from backlash_common.scenario import load_scenario
 from backlash_plant import BacklashPlant
 from backlash_tools.sim import make_controller, simulate
+from backlash_tools.wall_defaults import resolve
 
 from support import marked_env, read_bag, run_cli, stack_processes, write_scenario
 
@@ -31,10 +32,11 @@ RT_KEYS = ("control_delay", "samples", "deadlines", "deadline_misses", "deadline
            "controller_cpu_per_period", "steal")
 
 
-@pytest.mark.parametrize("kind,margin,plan", [("pi", 0.0, 0), ("mpc", 40e-6, 0), ("mpc", 0.0, 8)])
-def test_wall_run_semantics(kind, margin, plan, tmp_path):
-    """(The MPC's run with a wake margin: the plant busy-waits the last 40 us before each tick;
-    the same semantics. With a closed-loop plan: the node resumes from it after a gap.)"""
+@pytest.mark.parametrize("kind,margin,solver", [("pi", 0.0, None), ("mpc", 40e-6, "daqp"), ("mpc", 0.0, None)])
+def test_wall_run_semantics(kind, margin, solver, tmp_path):
+    """(The MPC's run with a wake margin and DAQP: the plant busy-waits the last 40 us before each
+    tick; the same semantics. The MPC's defaults, with a C compiler: the generated C law with a
+    closed-loop plan of 16, and the node resumes from the plan after a gap.)"""
     path = write_scenario(tmp_path / "short.yaml", duration=0.1)
     sc = load_scenario(path)
     n, pns, N = sc.n_steps, sc.period_ns, 2
@@ -44,9 +46,14 @@ def test_wall_run_semantics(kind, margin, plan, tmp_path):
     # real-time settings are checked in test_run.py::test_run_wall_clock)
     p = run_cli(["run", str(path), "--controller", kind, "--clock", "wall", "--no-realtime", "--out", str(out),
                  "--json"] + (["--wake-margin", repr(margin)] if margin else [])
-                + (["--command-plan", str(plan)] if plan else []), env=marked_env(marker))
+                + (["--solver", solver] if solver else []), env=marked_env(marker))
     assert p.returncode == 0, p.stderr[-3000:]
     m = json.loads(p.stdout)
+    want = resolve(sc, kind, "wall", solver=solver)       # backlash_tools.wall_defaults
+    plan = want.command_plan or 0
+    if kind == "mpc":
+        assert (m["solver"], m["command_plan"]) == (want.solver or "daqp", plan)
+        solver = m["solver"]
     # a tick more than catchup_publish periods late publishes only the newest of the samples it
     # stepped (unpublished_samples): the controller never gets the others, the bag still has them
     # (they come in the plant's batches, record_batch)
@@ -83,7 +90,7 @@ def test_wall_run_semantics(kind, margin, plan, tmp_path):
     u = {s: cmd[s][0].effort[0] for s in computed}
     plans = {s: tuple(cmd[s][0].effort[1:]) for s in computed}
     assert all(cmd[s][0].name == ["motor"] + [f"motor/plan/{j}" for j in range(1, plan + 1)] for s in computed)
-    ctrl = make_controller(sc, kind, control_delay=N, plan_horizon=plan)
+    ctrl = make_controller(sc, kind, solver=solver, control_delay=N, plan_horizon=plan)
     ctrl.reset(u_init)
     w_ref = sc.reference_samples()
     last = None
@@ -119,7 +126,7 @@ def test_wall_run_semantics(kind, margin, plan, tmp_path):
         held = eff[k][0] if k in eff else u_init
         assert a == held or a in earlier or a in planned or a == u_init or (a == 0.0 and zero), (k, a)
     # up to the first miss: backlash sim --control-delay 2, bit for bit
-    res = simulate(sc, kind, control_delay=N)
+    res = simulate(sc, kind, solver=solver, control_delay=N)
     upto = n if first_miss is None else first_miss
     np.testing.assert_array_equal([x[k] for k in range(upto + 1)], res.x[:upto + 1, :4])
     if first_miss is None and not unpub and not m["controller"]["skipped_samples"]:

@@ -16,7 +16,8 @@ plant's tick is the sampling clock (4 kHz, absolute deadlines), the controller c
 sample arrives, and the command of sample k acts over [t_{k+N}, t_{k+N+1}) if it arrived in
 time (else the last one is held: a deadline miss); N >= 1 (default 2, measured: docs/BENCHMARKS.md),
 real-time scheduling as ros2_control does it (``--no-realtime``: none; on the sim clock it only
-drops the CPU latency request this process holds). The deadline accounting
+drops the CPU latency request this process holds), and the MPC, unless told otherwise, with the
+generated C law and a closed-loop plan (``wall_defaults.py``). The deadline accounting
 (misses, zero-torque steps, tick jitter, round trip, CPU per period, the host's CPU steal) is
 printed, and is in ``--json`` under ``real_time`` (``backlash_tools.deadlines``).
 
@@ -40,6 +41,7 @@ from backlash_common.validation import ConfigError
 
 from .launch import CONTROLLER_MODULES, run
 from .orchestration import RunError
+from .wall_defaults import WALL_COMMAND_PLAN, WALL_SOLVER, resolve
 
 __all__ = ["run", "main", "parser", "RunError"]
 
@@ -50,7 +52,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario YAML file (e.g. scenarios/paper_fig3.yaml) or its name")
     p.add_argument("--controller", required=True, choices=tuple(CONTROLLER_MODULES))
     p.add_argument("--config", default=None, help="MPC configuration or PI variant (as backlash sim)")
-    p.add_argument("--solver", default=None, help="MPC solver: daqp (default), osqp, explicit")
+    p.add_argument("--solver", default=None,
+                   help="MPC solver: daqp, osqp, explicit, explicit_c (the explicit law as generated C); "
+                        "default: the scenario's mpc.solver, else daqp on the sim clock and "
+                        f"{WALL_SOLVER} on the wall clock where a C compiler is found and the configuration has no gap estimator "
+                        "(else daqp, one line says why)")
     p.add_argument("--clock", default="sim", choices=("sim", "wall"),
                    help="sim: lockstep on simulated time (default, deterministic); wall: real time, the "
                         "plant's 4 kHz tick is the sampling clock")
@@ -86,7 +92,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--command-plan", type=int, default=None, metavar="M",
                    help="MPC: every command carries the controller's closed-loop plan of the next M samples, "
                         "which the plant applies for a command that does not come in time (its node parameter "
-                        "command_plan; default 0: none). Measured on this 2-vCPU VM, wall clock, delay 2, under a "
+                        f"command_plan; default: {WALL_COMMAND_PLAN} on the wall clock with {WALL_SOLVER} and "
+                        "ideal sensors, else 0: "
+                        "none; 0 turns it off). Measured on this 2-vCPU VM, wall clock, delay 2, under a "
                         "hog taking 20 %% of each CPU in 2 ms bursts: with --solver explicit_c and M = 16 the "
                         "paper's claims held in 13 of 13 runs and a 60 s run, against 0 of 19 without; it costs "
                         "M law evaluations per sample (explicit_c, in its C: 4 us for M = 16; DAQP 8 us each), "
@@ -129,9 +137,13 @@ def main(argv=None) -> int:
         except NodeConfigError:
             raise ConfigError(f"--wake-margin {args.wake_margin!r}: must be {WAKE_MARGIN.constraints()}") from None
         node_params = {"plant": {"wake_margin": args.wake_margin}}
+    if args.command_plan is not None and args.controller != "mpc":
+        raise ConfigError("--command-plan: the MPC's only (--controller mpc)")
+    choice = resolve(scenario, args.controller, args.clock, args.config, args.solver, args.command_plan)
+    args.solver, args.command_plan = choice.solver, choice.command_plan
+    if choice.note:
+        print(f"backlash run: note: {choice.note}", file=sys.stderr, flush=True)
     if args.command_plan is not None:
-        if args.controller != "mpc":
-            raise ConfigError("--command-plan: the MPC's only (--controller mpc)")
         from backlash_common.parameters import NodeConfigError
         from backlash_mpc.mpc_node import node_params as mpc_params
         spec = next(q for q in mpc_params() if q.name == "command_plan")
@@ -184,6 +196,10 @@ def _report(args, scenario, facts, read_trace) -> int:
     metrics["clock"] = args.clock
     metrics["control_delay"] = facts.get("control_delay", args.control_delay)
     metrics["namespace"] = args.namespace
+    if args.controller == "mpc":             # what the run used (backlash_tools.wall_defaults)
+        from backlash_mpc.controller import SOLVER_NAMES
+        metrics["solver"] = args.solver or scenario.mpc.get("solver", SOLVER_NAMES[0])
+        metrics["command_plan"] = args.command_plan or 0
     metrics["samples"] = n_samples
     metrics["steps"] = plant.get("steps", n_samples - 1)
     run_wall = plant.get("run_wall_time")
@@ -221,7 +237,9 @@ def _report(args, scenario, facts, read_trace) -> int:
         sys.stdout.write("\n")
     else:
         print(f"scenario {scenario.name}: {scenario.duration:g} s at {1 / scenario.period:g} Hz, {label}, "
-              f"clock {args.clock}, control delay {metrics['control_delay']}" + ("" if args.namespace == "/" else f", namespace {args.namespace}")
+              f"clock {args.clock}, control delay {metrics['control_delay']}"
+              + (f", solver {metrics['solver']}, command plan {metrics['command_plan']}" if "solver" in metrics else "")
+              + ("" if args.namespace == "/" else f", namespace {args.namespace}")
               + f"; {n_samples} samples"
               + (f", {metrics['real_time_factor']:.2f}x real time" if metrics["real_time_factor"] else "")
               + f"; bag {args.out}")
