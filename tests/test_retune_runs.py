@@ -47,12 +47,13 @@ class Scheduled:
         return self.ctrl.update(time, period, *x)
 
 
-def _retune_midway(start, node, params, after_commands, atomically=False, timeout=120):
+def _retune_midway(start, node, params, after_commands, atomically=False, timeout=120, info=None):
     """Start the run (``start()``: the Popen) once the client node is up, so that it discovers the
     graph while the run sets up (a lockstep run of a few thousand samples can be over in a
     second); wait for the controller's services and ``after_commands`` commands, then set
     ``params`` (one request). -> (the run's Popen, the result list). The run is killed on any
-    failure."""
+    failure. ``info`` (a dict) gets ``answered_after``: the stamp [s] of the newest command seen
+    when the answer came."""
     from sensor_msgs.msg import JointState
     p = None
     try:
@@ -60,9 +61,12 @@ def _retune_midway(start, node, params, after_commands, atomically=False, timeou
             ex = events_executor(ctx)
             client = __import__("rclpy").create_node(f"retune_client_{os.getpid()}", context=ctx)
             ex.add_node(client)
-            seen = [0]
-            client.create_subscription(JointState, T.MOTOR_TORQUE_COMMAND, lambda m: seen.__setitem__(0, seen[0] + 1),
-                                       T.qos(T.MOTOR_TORQUE_COMMAND))
+            seen = [0, 0.0]
+
+            def count(m):
+                seen[0] += 1
+                seen[1] = max(seen[1], m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
+            client.create_subscription(JointState, T.MOTOR_TORQUE_COMMAND, count, T.qos(T.MOTOR_TORQUE_COMMAND))
             pc = AsyncParameterClient(client, node)
             p = start()
             t_end = time.monotonic() + timeout
@@ -75,6 +79,8 @@ def _retune_midway(start, node, params, after_commands, atomically=False, timeou
             while time.monotonic() < t_end and not fut.done():
                 ex.spin_once(timeout_sec=0.01)
             assert fut.done(), "no answer from the parameter service"
+            if info is not None:
+                info["answered_after"] = seen[1]
             r = fut.result()
             ex.remove_node(client)
             client.destroy_node()
@@ -182,19 +188,24 @@ def test_pi_retune_during_a_wall_run(tmp_path):
     """Wall clock, every node its own process: the gains set midway apply (at the next sample the
     controller computes after the request) and the run goes on to its end. Without the recorder
     (``--no-record``: on this loaded machine a 4 s wall run's bag loses a few samples whether or
-    not anything is retuned, which the run reports as a failure); the node's own statistics."""
-    path = write_scenario(tmp_path / "wall.yaml", duration=4.0)
+    not anything is retuned, which the run reports as a failure); the node's own statistics. A
+    10 s run: once, in the full suite on two CPUs, a 4 s run's controller answered the request
+    (successful) and computed no sample after it (retunes 0: a change accepted applies at the
+    next sample computed), so the client had found the services only near the run's end."""
+    path = write_scenario(tmp_path / "wall.yaml", duration=10.0)
     logs = tmp_path / "logs"
     marker = f"retune-wall-{os.getpid()}-{time.monotonic_ns()}"
     start = partial(popen_run, [str(path), "--controller", "pi", "--clock", "wall", "--no-realtime", "--no-record", "--out",
                 str(tmp_path / "bag"), "--json", "--logs", str(logs)], marker)
-    p, res = _retune_midway(start, "/pi", {"p": 3.0, "antiwindup_strategy": "back_calculation"}, after_commands=400)
+    info = {}
+    p, res = _retune_midway(start, "/pi", {"p": 3.0, "antiwindup_strategy": "back_calculation"}, after_commands=400,
+                            info=info)
     assert all(r.successful for r in res), [r.reason for r in res]
     rc, stdout, err = reap(p, timeout=240)
     assert rc == 0, err[-3000:]
     c = json.loads(stdout)["stats"]["pi"]
-    assert c["retunes"] == 1 and c["retunes_refused"] == 0 and c["retune_failures"] == 0, c
-    assert 0.1 <= c["retuned_at"] < 4.0 and c["samples"] > 8000
+    assert c["retunes"] == 1 and c["retunes_refused"] == 0 and c["retune_failures"] == 0, (info, c)
+    assert 0.1 <= c["retuned_at"] < 10.0 and c["samples"] > 20000
     text = (logs / "pi.log").read_text(errors="replace")
     assert "retuned at t = " in text and "p = 3.0" in text and "antiwindup_strategy = 'back_calculation'" in text
     assert not stack_processes(marker)

@@ -80,3 +80,24 @@ def test_ctrl_c_leaves_a_resumable_sweep_and_no_process(tmp_path, engine, how):
     ref = tmp_path / "ref"
     execute(load_spec(f), ref, workers=1, progress=False)
     assert (out / "results.csv").read_bytes() == (ref / "results.csv").read_bytes()
+
+
+def test_a_local_worker_drops_only_the_heartbeat_that_finds_the_scheduler_closed(caplog):
+    """(What a LocalCluster worker printed, with a traceback, when Ctrl-C closed the scheduler
+    during its heartbeat: seen once in the full suite.)"""
+    import logging
+
+    from backlash_tools.sweeprun import quiet_local_worker
+    log = logging.getLogger("distributed.worker")
+    before = list(log.filters)
+    try:
+        quiet_local_worker()
+        with caplog.at_level(logging.ERROR, logger="distributed.worker"):
+            try:
+                raise OSError("Stream is closed")
+            except OSError:
+                log.exception("Failed to communicate with scheduler during heartbeat.")
+                log.exception("Unexpected exception during heartbeat. Closing worker.")
+        assert [r.getMessage() for r in caplog.records] == ["Unexpected exception during heartbeat. Closing worker."]
+    finally:
+        log.filters[:] = before

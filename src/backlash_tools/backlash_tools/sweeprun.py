@@ -260,6 +260,18 @@ def dask_connect(address: str, workers: int):
         raise
 
 
+#: what a LocalCluster worker logs, with a traceback, when its heartbeat finds the scheduler gone:
+#: the scheduler lives in the sweep's process, which closes it at the end or on Ctrl-C while a
+#: worker may be heartbeating (a lost scheduler shows in the sweep itself)
+HEARTBEAT_LOST = "Failed to communicate with scheduler during heartbeat"
+
+
+def quiet_local_worker() -> None:
+    """On a LocalCluster worker: drop the HEARTBEAT_LOST records of the worker's log."""
+    import logging
+    logging.getLogger("distributed.worker").addFilter(lambda r: not r.getMessage().startswith(HEARTBEAT_LOST))
+
+
 def dask_engine(tasks, address: str, workers: int, n_todo: int | None = None, conn=None,
                 stop: "StopRequest | None" = None):
     """Runs on Dask (``dask_connect(address, workers)``, or ``conn`` from it, closed at the end).
@@ -277,6 +289,8 @@ def dask_engine(tasks, address: str, workers: int, n_todo: int | None = None, co
         chunk = 1 if n_todo is None else dask_chunk(n_todo, slots)
         batches = iter(lambda: list(itertools.islice(it, chunk)), [])
         client.run(single_thread_blas)
+        if cluster is not None:
+            client.run(quiet_local_worker)
         ac = as_completed()
 
         def submit(batch):
