@@ -148,6 +148,19 @@ def test_launch_defaults_are_the_nodes_and_run_rules():
         assert n["params"].get("control_delay", -1) == -1
 
 
+@pytest.mark.parametrize("clock,realtime", [("sim", "true"), ("wall", "true"), ("wall", "false")])
+def test_launch_file_passes_the_command_plan_to_the_mpc(clock, realtime):
+    """command_plan (0 by default, the node's) reaches mpc_node; with solver explicit_c and 16 it is
+    backlash run's wall-clock default (backlash_tools.wall_defaults)."""
+    from backlash_tools.wall_defaults import WALL_COMMAND_PLAN, WALL_SOLVER
+    got = evaluate(dict(scenario=SCENARIO, clock=clock, realtime=realtime, solver=WALL_SOLVER,
+                        command_plan=str(WALL_COMMAND_PLAN)))
+    mpc = next(n for n in got if n["name"] == "mpc")
+    assert (mpc["params"]["solver"], mpc["params"]["command_plan"]) == (WALL_SOLVER, WALL_COMMAND_PLAN)
+    assert next(n for n in evaluate(dict(scenario=SCENARIO, clock=clock)) if n["name"] == "mpc")["params"][
+        "command_plan"] == 0 == _defaults("mpc_node")["command_plan"]
+
+
 def test_launch_file_is_installed():
     setup = (REPO / "src" / "backlash_tools" / "setup.py").read_text()
     assert "launch/backlash.launch.xml" in setup or "launch/*.launch.xml" in setup

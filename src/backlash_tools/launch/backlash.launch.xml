@@ -24,6 +24,7 @@
   <arg name="control_delay" default="-1" description="computational delay N in samples; -1: the scenario's (wall clock: at least 1, default 2)"/>
   <arg name="config" default="" description="MPC configuration or PI variant; empty: the MPC's paper-tuned, the PI's gains as they are"/>
   <arg name="solver" default="daqp" description="MPC solver: daqp, osqp, explicit, explicit_c"/>
+  <arg name="command_plan" default="0" description="MPC: every command carries the closed-loop plan of the next M samples (0: none); backlash run's wall-clock default is solver explicit_c with command_plan 16"/>
   <arg name="namespace" default="/" description="every node under this namespace; the plant publishes /clock only in the root"/>
   <arg name="out" default="bag" description="the recorder's bag folder (new or empty)"/>
   <arg name="record" default="true" description="start the recorder"/>
@@ -57,6 +58,7 @@
       <param name="wait_for_recorder" value="$(eval '1 if $(var rec) else 0')"/>
       <param name="config" value="$(eval '\'$(var config)\' or \'paper-tuned\'')"/>
       <param name="solver" value="$(var solver)"/>
+      <param name="command_plan" value="$(var command_plan)"/>
     </node>
     <node pkg="backlash_mpc" exec="mpc_node" name="mpc"
           if="$(eval '\'$(var controller)\' == \'mpc\' and $(var rt)')">
@@ -73,6 +75,7 @@
       <param name="lock_memory" value="true"/>
       <param name="config" value="$(eval '\'$(var config)\' or \'paper-tuned\'')"/>
       <param name="solver" value="$(var solver)"/>
+      <param name="command_plan" value="$(var command_plan)"/>
     </node>
     <node pkg="backlash_pi" exec="pi_node" name="pi" launch-prefix="$(var loop_prefix)"
           if="$(eval '\'$(var controller)\' == \'pi\' and not $(var rt)')">
