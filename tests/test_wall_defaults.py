@@ -63,6 +63,30 @@ def test_without_a_compiler_daqp_without_a_plan_and_one_line_why(paper, monkeypa
     assert c.note.endswith("the MPC runs DAQP without a command plan") and "\n" not in c.note
 
 
+def test_a_compiler_that_fails_on_the_law_means_daqp_without_a_plan(paper, monkeypatch, tmp_path):
+    # backlash run builds the law before any node starts (build=True): a broken toolchain is one
+    # line and DAQP, not a controller node that fails to configure
+    monkeypatch.setenv("BACKLASH_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("CC", shutil.which("false") or "/bin/false")
+    assert resolve(paper, "mpc", "wall", control_delay=2).solver == WALL_SOLVER       # not built: not tried
+    c = resolve(paper, "mpc", "wall", control_delay=2, build=True)
+    assert (c.solver, c.command_plan) == (None, None)
+    assert "failed on the generated code" in c.note and c.note.endswith("the MPC runs DAQP without a command plan")
+    assert "\n" not in c.note
+
+
+@needs_cc
+def test_building_puts_the_law_in_the_cache_the_node_reads(paper, monkeypatch, tmp_path):
+    monkeypatch.setenv("BACKLASH_CACHE_DIR", str(tmp_path))
+    c = resolve(paper, "mpc", "wall", control_delay=2, build=True)
+    assert (c.solver, c.command_plan, c.note) == (WALL_SOLVER, WALL_COMMAND_PLAN, None)
+    libs = sorted((tmp_path / "c").glob("*.so"))
+    assert len(libs) == 1
+    from backlash_mpc import SwitchedMPC         # what mpc_node builds: the same library, from the cache
+    node = SwitchedMPC.from_scenario(paper, None, c.solver, control_delay=2, plan_horizon=c.command_plan)
+    assert node._c.library == libs[0] and sorted((tmp_path / "c").glob("*.so")) == libs
+
+
 @pytest.mark.parametrize("config", ["gap-adaptive", "soft-landing-gap"])
 def test_a_gap_estimator_configuration_runs_daqp_without_a_plan(paper, config):
     c = resolve(paper, "mpc", "wall", config=config)

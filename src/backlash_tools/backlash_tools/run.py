@@ -139,7 +139,8 @@ def main(argv=None) -> int:
         node_params = {"plant": {"wake_margin": args.wake_margin}}
     if args.command_plan is not None and args.controller != "mpc":
         raise ConfigError("--command-plan: the MPC's only (--controller mpc)")
-    choice = resolve(scenario, args.controller, args.clock, args.config, args.solver, args.command_plan)
+    choice = resolve(scenario, args.controller, args.clock, args.config, args.solver, args.command_plan,
+                     control_delay=args.control_delay, build=True)
     args.solver, args.command_plan = choice.solver, choice.command_plan
     if choice.note:
         print(f"backlash run: note: {choice.note}", file=sys.stderr, flush=True)

@@ -1,7 +1,8 @@
 """The MPC's solver and closed-loop plan on ``backlash run --clock wall`` where the command line and
 the scenario are silent: the generated C law (``explicit_c``) with a plan of
 :data:`WALL_COMMAND_PLAN` samples, where the configuration and the machine allow it; else the node's
-defaults (DAQP, no plan), with one line saying why.
+defaults (DAQP, no plan), with one line saying why. ``backlash run`` builds the C law first (a
+compiler that fails on it: DAQP too), into the cache the node then loads.
 
 Measured (docs/BENCHMARKS.md, "the closed-loop plan in the nodes"): at the default delay 2 under
 20 % steal in 2 ms bursts, explicit_c with a plan of 16 held the paper's claims in 13 of 13 runs
@@ -29,8 +30,11 @@ class MpcChoice:
     note: str | None = None
 
 
-def resolve(scenario, controller: str, clock: str, config=None, solver=None, command_plan=None) -> MpcChoice:
-    """The solver and plan of a run (``--solver``, ``--command-plan`` as given, None if not)."""
+def resolve(scenario, controller: str, clock: str, config=None, solver=None, command_plan=None, *,
+            control_delay: int | None = None, build: bool = False) -> MpcChoice:
+    """The solver and plan of a run (``--solver``, ``--command-plan`` as given, None if not).
+    ``build``: build the C law the node will load (for ``control_delay``, into the cache it reads,
+    so that the node configures at once), and run DAQP if the compiler fails on it."""
     if controller != "mpc" or clock != "wall":
         return MpcChoice(solver, command_plan)
     from backlash_mpc.controller import SOLVER_NAMES
@@ -45,6 +49,9 @@ def resolve(scenario, controller: str, clock: str, config=None, solver=None, com
             from backlash_mpc.explicit_c import CompilerError, find_compiler
             try:
                 find_compiler()
+                if build:
+                    from backlash_mpc import SwitchedMPC
+                    SwitchedMPC.from_scenario(scenario, name, WALL_SOLVER, control_delay=control_delay)
                 solver = WALL_SOLVER
             except CompilerError as exc:
                 note = f"{exc}: the MPC runs DAQP without a command plan"
