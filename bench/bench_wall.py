@@ -22,8 +22,9 @@ paper_fig3_steady`` runs every one on that scenario instead of paper_fig3):
                               with the node's defaults (DAQP, no plan)
     default-mpc               paper-mpc with the solver and plan `backlash run --clock wall` chooses
                               (backlash_tools.wall_defaults: explicit_c, command_plan 16, given a C
-                              compiler); hogdefault-mpc, longdefault-mpc, longhogdefault-mpc: the
-                              same in hog-mpc, long-mpc and longhogplan-mpc
+                              compiler); hogdefault-mpc, longdefault-mpc, longhogdefault-mpc,
+                              delay1default-mpc: the same in hog-mpc, long-mpc, longhogplan-mpc
+                              and delay1-mpc
     delay1-pi, delay1-mpc     the same with --control-delay 1
     explicitc-mpc             paper-mpc with the explicit law in generated C (solver:=explicit_c)
     direct-pi, direct-mpc     the recorder with readers of its own on the per-sample topics (as
@@ -335,8 +336,10 @@ def main(argv=None) -> int:
                     p.wait()
         else:
             kw = {}
-            if setup == "delay1":
+            if setup in ("delay1", "delay1default"):
                 kw["delay"] = 1
+                if setup == "delay1default":
+                    kw["node_params"] = cli_params(kind, paper)
             elif setup == "direct":
                 kw["record_batch"] = False
             elif setup == "explicitc":
