@@ -55,6 +55,7 @@ BAD = [
     (["run", S, "--controller", "pi", "--out", "o", "--command-plan", "8"], "--command-plan: the MPC's only"),
     (["run", S, "--controller", "mpc", "--out", "o", "--command-plan", "65"], "--command-plan 65: must be"),
     (["run", S, "--controller", "mpc", "--out", "o", "--command-plan", "-1"], "--command-plan -1: must be"),
+    (["run", S, "--controller", "mpc", "--clock", "wall", "--out", "o", "--command-plan", "65"], "--command-plan 65: must be"),
     (["run", S, "--controller", "mpc", "--out", "o", "--command-plan", "x"], "--command-plan"),
     (["run", S, "--out", "o"], "--controller"),
     # replay

@@ -137,14 +137,9 @@ def main(argv=None) -> int:
         except NodeConfigError:
             raise ConfigError(f"--wake-margin {args.wake_margin!r}: must be {WAKE_MARGIN.constraints()}") from None
         node_params = {"plant": {"wake_margin": args.wake_margin}}
-    if args.command_plan is not None and args.controller != "mpc":
-        raise ConfigError("--command-plan: the MPC's only (--controller mpc)")
-    choice = resolve(scenario, args.controller, args.clock, args.config, args.solver, args.command_plan,
-                     control_delay=args.control_delay, build=True)
-    args.solver, args.command_plan = choice.solver, choice.command_plan
-    if choice.note:
-        print(f"backlash run: note: {choice.note}", file=sys.stderr, flush=True)
     if args.command_plan is not None:
+        if args.controller != "mpc":
+            raise ConfigError("--command-plan: the MPC's only (--controller mpc)")
         from backlash_common.parameters import NodeConfigError
         from backlash_mpc.mpc_node import node_params as mpc_params
         spec = next(q for q in mpc_params() if q.name == "command_plan")
@@ -152,6 +147,12 @@ def main(argv=None) -> int:
             spec.check(args.command_plan)
         except NodeConfigError:
             raise ConfigError(f"--command-plan {args.command_plan!r}: must be {spec.constraints()}") from None
+    choice = resolve(scenario, args.controller, args.clock, args.config, args.solver, args.command_plan,
+                     control_delay=args.control_delay, build=True)
+    args.solver, args.command_plan = choice.solver, choice.command_plan
+    if choice.note:
+        print(f"backlash run: note: {choice.note}", file=sys.stderr, flush=True)
+    if args.command_plan is not None:
         node_params = dict(node_params or {}, controller={"command_plan": args.command_plan})
 
     def progress(text):
