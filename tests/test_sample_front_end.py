@@ -85,6 +85,53 @@ def test_skipped_samples_are_predicted_over_with_the_torques_that_acted():
     assert front.n["estimator_predictions"] == 5
 
 
+@pytest.mark.parametrize("dropped", [False, True])
+def test_with_a_plan_a_gap_is_predicted_over_with_the_plans_entries(dropped):
+    """The MPC's command_plan behind the front end, called as the node calls it (sample, plan;
+    after a gap resume, then sample): the plant applied the last plan's entries over the samples
+    never computed, so the estimator predicts with them; a command sent without its plan
+    (``drop_plan``: the node refused it) leaves the held torque."""
+    sc = _short("paper_fig3_motor_encoder", 0.06)
+    res = simulate(sc, "mpc")
+    N, M, G = res.control_delay, 8, 215                 # samples G..G+4 never arrive (the torque moving)
+    assert N == 1
+    T_l = res.T_l
+
+    def load_at(s):
+        return float(T_l[max(s // PNS, 0)])
+    front = SampleFrontEnd(make_controller(sc, "mpc", plan_horizon=M), sc, PNS, N)
+    front.reset(res.u_init)
+    ref = EstimatedController(make_controller(sc, "mpc", plan_horizon=M), make_estimator(sc))
+    ref.reset(res.u_init)
+    cmds, used, last_plan = {}, [], ()
+    for k in list(range(G)) + list(range(G + 5, G + 20)):
+        if k == G + 5:
+            front.resume(5)
+            for j in range(G, G + 5):                   # what acted over [t_{j-1}, t_j]
+                due = j - 1 - N
+                held = cmds[max(i for i in cmds if i <= due)]
+                T_m = last_plan[min(due - (G - 1), M) - 1] if due > G - 1 and not dropped else held
+                used.append((T_m, held))
+                ref.missed(T_m, float(T_l[j - 1]))
+            ref.controller.resume(5)
+        y = res.measured[k]
+        Tm = res.u_init if k == 0 else res.T_m[k - 1]
+        Tl = T_l[0] if k == 0 else T_l[k - 1]
+        meas = (y[0], y[1], y[2], y[3], Tm, math.nan)
+        u = front.sample(k * PNS, k * sc.period, sc.period, meas, res.w_ref[k], res.T_l[k], load_at)
+        assert u == ref.step(k * sc.period, sc.period, y[0], y[1], y[2], y[3], Tm, load_at(k * PNS - PNS),
+                             res.w_ref[k], T_l[k]), k
+        assert front.joints == ref.joints, k
+        cmds[k] = u
+        last_plan = front.plan()
+        assert last_plan == ref.controller.plan() and len(last_plan) == M, k
+        if dropped and k == G - 1:
+            front.drop_plan()
+    assert front.n["estimator_predictions"] == 5
+    # the test has teeth: over the gap the plan's entries are not the held torque
+    assert dropped or any(T_m != held for T_m, held in used), used
+
+
 def test_a_long_gap_restarts_the_estimator():
     sc = _short("paper_fig3_encoders", 0.25)
     res = simulate(sc, "pi")

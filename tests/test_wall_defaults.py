@@ -99,7 +99,7 @@ def test_a_gap_estimator_configuration_runs_daqp_without_a_plan(paper, config):
 
 @needs_cc
 def test_a_sensor_model_gets_the_c_law_without_a_plan():
-    # the estimator front end does not plan (docs/NODES.md, "The closed-loop plan")
+    # (its front end plans too, tests/test_sample_front_end.py, but that is not measured under steal)
     c = resolve(load_scenario("paper_fig3_encoders"), "mpc", "wall")
     assert (c.solver, c.command_plan, c.note) == (WALL_SOLVER, None, None)
 

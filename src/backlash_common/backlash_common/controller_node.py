@@ -628,6 +628,8 @@ class ControllerNode(Refusals, ManagedNode):
             cmd = self._t_plan.pack(s, u, *plan)
         else:                    # none yet, or one the plant would refuse: the command alone
             cmd = self._t_cmd.pack(s, u)
+            if plan and self.sensed:
+                self.ctrl.drop_plan()    # (the front end's bridge over a gap: the plant holds)
         self.pub_cmd.publish(cmd)
         self._last_cmd = cmd
         prev = self.u_init if self._last_u is None else self._last_u   # u_{k-1}, for delta_u

@@ -149,6 +149,11 @@ class SampleFrontEnd:
     that acted then as far as the node knows them: its own command of sample j-1-N (the newest
     computed at or before it, which the plant holds), and ``load_at(t_{j-1})``; a gap of more than
     :data:`MAX_BRIDGE` periods restarts the estimator instead. Counters in ``n``.
+
+    With a ``Planning`` controller (the MPC's ``command_plan``) it plans too: ``plan()`` is the
+    controller's plan from the last estimate, kept, and over a gap after it the estimator predicts
+    with the plan's entries where the plant applies them (the sample due newer than the last one
+    computed: its entry, beyond the plan its last); ``resume(n)`` is the controller's.
     """
 
     def __init__(self, controller, scenario, period_ns: int, control_delay: int = 0):
@@ -163,6 +168,7 @@ class SampleFrontEnd:
         self._cmds = []               # (stamp, command) of the last delay + 2 computed samples
         self._last = -1               # stamp of the last sample computed
         self._applied = 0.0           # the last motor torque joint_states said had acted
+        self._plan = ()               # plan() of the last sample computed (u_{k+1}, ..., u_{k+M})
 
     def __getattr__(self, name):      # solver_name, ... : the controller's
         if name in ("front", "controller"):
@@ -187,6 +193,21 @@ class SampleFrontEnd:
         self._cmds = []
         self._last = -1
         self._applied = float(u_prev)
+        self._plan = ()
+
+    def plan(self) -> tuple:
+        """The controller's ``plan()`` after the last sample (Planning; an AttributeError for a
+        controller without one), kept for the bridge over a gap after it."""
+        self._plan = plan = tuple(self.controller.plan())
+        return plan
+
+    def drop_plan(self) -> None:
+        """The last command went without its plan (the node refused to send one): the plant holds."""
+        self._plan = ()
+
+    def resume(self, n: int) -> None:
+        """The controller's ``resume(n)`` (the estimator predicts over the gap at the next sample)."""
+        self.controller.resume(n)
 
     def sample(self, s: int, t: float, period: float, y, w_ref: float, T_l: float, load_at) -> float:
         th_m, th_l, w_m, w_l, T_m_a, T_l_a = y
@@ -196,6 +217,7 @@ class SampleFrontEnd:
         last = self._last
         if last >= 0 and s - last > pns:
             self._bridge(last, s, load_at)
+        self._plan = ()                # (a sample whose plan() is not asked for has none)
         u = self.front.step(t, period, th_m, th_l, w_m, w_l, T_m_a, T_l_a, w_ref, T_l)
         self._last = s
         self._applied = T_m_a
@@ -212,12 +234,16 @@ class SampleFrontEnd:
             self.front.estimator.reset()     # starts over from the next measurement
             self.n["estimator_restarts"] += 1
             return
+        plan = self._plan
         for j in range(1, gap + 1):
             t_j = last + j * pns
             due = t_j - (1 + self.delay) * pns   # the command acting over [t_{j-1}, t_j]
-            T_m = self._applied
-            for st, u in self._cmds:
-                if st <= due:
-                    T_m = u
+            if plan and due > last:              # never computed: the last plan's entry for it
+                T_m = plan[min((due - last) // pns, len(plan)) - 1]
+            else:
+                T_m = self._applied
+                for st, u in self._cmds:
+                    if st <= due:
+                        T_m = u
             self.front.missed(T_m, load_at(t_j - pns))
             self.n["estimator_predictions"] += 1

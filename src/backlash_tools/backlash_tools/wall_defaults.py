@@ -57,5 +57,5 @@ def resolve(scenario, controller: str, clock: str, config=None, solver=None, com
                 note = f"{exc}: the MPC runs DAQP without a command plan"
     used = solver or scenario.mpc.get("solver", SOLVER_NAMES[0])
     if command_plan is None and used == WALL_SOLVER and scenario.sensors.ideal:
-        command_plan = WALL_COMMAND_PLAN        # a sensed front end does not plan (docs/NODES.md)
+        command_plan = WALL_COMMAND_PLAN        # (a sensed front end plans too: not measured under steal)
     return MpcChoice(solver, command_plan, note)
