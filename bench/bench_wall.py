@@ -16,7 +16,8 @@ Each run reports, from the nodes' own counters (``backlash_tools.deadlines``) an
   ``backlash sim --control-delay N`` bit for bit (all of them when no deadline changed the torque).
 
 Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog; ``--scenario
-paper_fig3_steady`` runs every one on that scenario instead of paper_fig3):
+paper_fig3_steady`` or ``paper_fig3_encoders`` runs every one on that scenario instead of
+paper_fig3; the encoders' scenario has its own control delay, 1):
 
     paper-pi, paper-mpc       paper_fig3 (0.4 s), defaults: delay 2, real-time scheduling; the MPC
                               with the node's defaults (DAQP, no plan)
@@ -287,7 +288,7 @@ def main(argv=None) -> int:
     ap.add_argument("--hog-delay", type=int, default=12,
                     help="hogdelay-* runs: the control delay [samples] (default 12: a deadline of 3 ms, past a 2 ms burst)")
     ap.add_argument("--plan", type=int, default=8, help="*plan* runs: the MPC's command_plan [samples]")
-    ap.add_argument("--scenario", default="paper_fig3", choices=("paper_fig3", "paper_fig3_steady"),
+    ap.add_argument("--scenario", default="paper_fig3", choices=("paper_fig3", "paper_fig3_steady", "paper_fig3_encoders"),
                     help="the scenario of every run (long runs: its profile, then held); default paper_fig3")
     ap.add_argument("--domain-id", type=int, default=int(os.environ.get("BENCH_DOMAIN_ID", "90")))
     ap.add_argument("--wait-load", type=float, default=None, metavar="L",

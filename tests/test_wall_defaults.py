@@ -98,10 +98,10 @@ def test_a_gap_estimator_configuration_runs_daqp_without_a_plan(paper, config):
 
 
 @needs_cc
-def test_a_sensor_model_gets_the_c_law_without_a_plan():
-    # (its front end plans too, tests/test_sample_front_end.py, but that is not measured under steal)
+def test_a_sensor_model_gets_the_c_law_with_a_plan():
+    # its estimator front end plans from the estimate (tests/test_sample_front_end.py)
     c = resolve(load_scenario("paper_fig3_encoders"), "mpc", "wall")
-    assert (c.solver, c.command_plan, c.note) == (WALL_SOLVER, None, None)
+    assert (c.solver, c.command_plan, c.note) == (WALL_SOLVER, WALL_COMMAND_PLAN, None)
 
 
 def test_the_cli_still_refuses_a_plan_for_the_pi_before_anything_runs(tmp_path, capsys):

@@ -92,8 +92,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--command-plan", type=int, default=None, metavar="M",
                    help="MPC: every command carries the controller's closed-loop plan of the next M samples, "
                         "which the plant applies for a command that does not come in time (its node parameter "
-                        f"command_plan; default: {WALL_COMMAND_PLAN} on the wall clock with {WALL_SOLVER} and "
-                        "ideal sensors, else 0: "
+                        f"command_plan; default: {WALL_COMMAND_PLAN} on the wall clock with {WALL_SOLVER}, else 0: "
                         "none; 0 turns it off). Measured on this 2-vCPU VM, wall clock, delay 2, under a "
                         "hog taking 20 %% of each CPU in 2 ms bursts: with --solver explicit_c and M = 16 the "
                         "paper's claims held in 13 of 13 runs and a 60 s run, against 0 of 19 without; it costs "

@@ -56,6 +56,6 @@ def resolve(scenario, controller: str, clock: str, config=None, solver=None, com
             except CompilerError as exc:
                 note = f"{exc}: the MPC runs DAQP without a command plan"
     used = solver or scenario.mpc.get("solver", SOLVER_NAMES[0])
-    if command_plan is None and used == WALL_SOLVER and scenario.sensors.ideal:
-        command_plan = WALL_COMMAND_PLAN        # (a sensed front end plans too: not measured under steal)
+    if command_plan is None and used == WALL_SOLVER:
+        command_plan = WALL_COMMAND_PLAN
     return MpcChoice(solver, command_plan, note)
