@@ -3,6 +3,7 @@ run (the measured joints only, the applied torques in effort), pi_node and mpc_n
 run's commands and publish its estimate on estimated_joint_states, sample for sample, bit for bit;
 the plant node publishes the measurement and the truth; ideal sensors publish neither."""
 import math
+import time
 
 import numpy as np
 import pytest
@@ -123,3 +124,63 @@ def test_ideal_sensors_publish_no_estimate(tmp_path):
         assert not node.sensed and node.pub_est is None
         assert T.ESTIMATED_JOINT_STATES not in [t for t, _ in node.get_topic_names_and_types()
                                                 if node.count_publishers(t)]
+
+
+@pytest.mark.parametrize("kind,trigger", [("pi", "sample"), ("mpc", "sample"), ("mpc", "timer")])
+def test_a_wall_clock_sample_skipped_as_too_late_still_corrects_the_estimate(kind, trigger, tmp_path, monkeypatch):
+    """Wall clock: the samples that queued up behind a late one are skipped (``_serve_queue``, the
+    node's clock a fake one; ``trigger`` timer: replaced by newer ones before a tick), but their
+    measurements still reach the estimator (``SampleFrontEnd.observe``): at the next sample
+    computed the estimate is the offline run's, bit for bit (predicted over blind, as before, it
+    was not)."""
+    from types import SimpleNamespace
+    from rclpy.serialization import serialize_message
+    from backlash_common import controller_node as CN
+    path = _scenario(tmp_path, "paper_fig3_encoders", 0.03)
+    res = simulate(load_scenario(path), kind)
+    with Harness() as h:
+        c = h.client("est_client")
+        js = c.create_publisher(JointState, T.JOINT_STATES, T.qos(T.JOINT_STATES))
+        ref = c.create_publisher(JointState, T.SPEED_REFERENCE, T.qos(T.SPEED_REFERENCE))
+        load = c.create_publisher(JointState, T.LOAD_TORQUE, T.qos(T.LOAD_TORQUE))
+        node = h.add(NODES[kind](context=h.ctx, parameter_overrides=params(
+            scenario=str(path), clock="wall", diagnostics_period=10.0, trigger=trigger)))
+        assert node.sensed and node.delay == 1 and not node.sim
+        assert h.spin_until(lambda: ref.get_subscription_count() >= 1 and load.get_subscription_count() >= 1, 10)
+        for k in _changes(res.w_ref):
+            ref.publish(T.speed_reference(k * PNS, res.w_ref[k]))
+        for k in _changes(res.T_l):
+            load.publish(T.load_torque(k * PNS, res.T_l[k]))
+        assert h.spin_until(lambda: node.ref.count == len(_changes(res.w_ref))
+                            and node.load.count == len(_changes(res.T_l)), 5)
+
+        def msg(k):
+            y = res.measured[k]
+            Tm = res.u_init if k == 0 else res.T_m[k - 1]
+            Tl = res.T_l[0] if k == 0 else res.T_l[k - 1]
+            return serialize_message(T.measured_joint_states(k * PNS, y[0], y[1], y[2], y[3], Tm, Tl)), None
+        now = [10**12]
+
+        def serve(*ks):
+            msgs = [msg(k) for k in ks]
+            now[0] = 10**12 + ks[-1] * PNS           # the newest on time, the queued ones late
+            if trigger == "sample":
+                node._serve_queue(lambda: msgs.pop(0) if msgs else None)
+            else:
+                for raw, _ in msgs:
+                    node._on_joint_states(raw)
+                node._wall_tick()                    # (the node's timer, not spun here)
+            assert node.last_stamp == ks[-1] * PNS, node.n
+            assert node.ctrl.joints == tuple(res.estimated_joints[ks[-1]]), ks[-1]
+        with monkeypatch.context() as m:
+            m.setattr(CN, "time", SimpleNamespace(monotonic_ns=lambda: now[0], perf_counter=time.perf_counter,
+                                                 process_time=time.process_time))
+            for k in range(50):
+                serve(k)
+            serve(*range(50, 62))                    # 50..60 skipped, 61 computed
+            for k in range(62, 80):
+                serve(k)
+        stats = node.stats()
+    if trigger == "sample":
+        assert stats["skipped_samples"] == 11 and stats["backlog_max"] == 12
+    assert stats["estimator_observations"] == 11 and stats["estimator_predictions"] == 0

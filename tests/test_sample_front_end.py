@@ -1,8 +1,9 @@
 """``backlash_plant.estimation.SampleFrontEnd``, the estimator front end as the controller nodes
 run it (no ROS): fed the measured joint_states of an offline run sample by sample it gives that
 run's commands and estimates bit for bit; without a load joint the load torque comes from the
-profile; skipped samples are predicted over with the torques that acted; a long gap restarts
-the estimator; the controller's attributes show through."""
+profile; samples that never came are predicted over with the torques that acted, those that came
+but were not computed (observe) still correct the estimate; a long gap restarts the estimator;
+the controller's attributes show through."""
 from dataclasses import replace
 import math
 
@@ -49,7 +50,7 @@ def test_fed_the_measurement_it_gives_the_offline_run(name, kind):
     out = _feed(front, res, range(len(res.T_m)), load_at, drop_load=motor_only)
     np.testing.assert_array_equal([out[k][0] for k in sorted(out)], res.T_cmd)
     np.testing.assert_array_equal([out[k][1] for k in sorted(out)], res.estimated_joints)
-    assert front.n == {"estimator_predictions": 0, "estimator_restarts": 0}
+    assert front.n == {"estimator_predictions": 0, "estimator_restarts": 0, "estimator_observations": 0}
     assert front.info is front.controller.info and front.fallback_count == front.controller.fallback_count
     if kind == "mpc":
         assert front.solver_name == front.controller.solver_name   # the controller's attributes
@@ -132,6 +133,72 @@ def test_with_a_plan_a_gap_is_predicted_over_with_the_plans_entries(dropped):
     assert dropped or any(T_m != held for T_m, held in used), used
 
 
+@pytest.mark.parametrize("kind", ["pi", "mpc"])
+@pytest.mark.parametrize("name", ["paper_fig3_encoders", "paper_fig3_motor_encoder"])
+def test_an_observed_sample_corrects_the_estimate_as_the_offline_run(name, kind):
+    """Samples 40..44 reach the node but are not computed (``observe``): the estimator takes each
+    with the torques joint_states says acted, so its estimate is the offline run's at every
+    sample, observed or computed, bit for bit (the commands after the gap are the controller's
+    own: it was not called over it)."""
+    sc = _short(name, 0.03)
+    res = simulate(sc, kind)
+    T_l = res.T_l
+
+    def load_at(s):
+        return float(T_l[max(s // PNS, 0)])
+    front = SampleFrontEnd(make_controller(sc, kind), sc, PNS, res.control_delay)
+    front.reset(res.u_init)
+    drop_load = not sc.sensors.measures_load
+    for k in range(60):
+        y = res.measured[k]
+        Tm = res.u_init if k == 0 else res.T_m[k - 1]
+        Tl = T_l[0] if k == 0 else T_l[k - 1]
+        meas = (y[0], y[1], y[2], y[3], Tm, math.nan if drop_load else Tl)
+        if 40 <= k < 45:
+            front.observe(k * PNS, meas, load_at)
+            front.observe(k * PNS, meas, load_at)      # (a resent sample: taken once)
+        else:
+            front.sample(k * PNS, k * sc.period, sc.period, meas, res.w_ref[k], T_l[k], load_at)
+        assert front.joints == tuple(res.estimated_joints[k]), k
+    assert front.n == {"estimator_predictions": 0, "estimator_restarts": 0, "estimator_observations": 5}
+
+
+def test_samples_that_never_came_before_an_observed_one_are_predicted_over():
+    """40, 41 never come, 42..44 are observed, 45 is computed: the bridge predicts over 40 and 41
+    with the commands that acted (as in the test above: the node's own), then the observed samples
+    correct the estimate with their torques."""
+    sc = _short("paper_fig3_encoders", 0.03)
+    res = simulate(sc, "pi")
+    N = res.control_delay
+    T_l = res.T_l
+
+    def load_at(s):
+        return float(T_l[max(s // PNS, 0)])
+    front = SampleFrontEnd(make_controller(sc, "pi"), sc, PNS, N)
+    front.reset(res.u_init)
+    ref = EstimatedController(make_controller(sc, "pi"), make_estimator(sc))
+    ref.reset(res.u_init)
+    cmds = {}
+    for k in list(range(40)) + list(range(42, 50)):
+        y = res.measured[k]
+        Tm = res.u_init if k == 0 else res.T_m[k - 1]
+        Tl = T_l[0] if k == 0 else T_l[k - 1]
+        meas = (y[0], y[1], y[2], y[3], Tm, Tl)
+        if k == 42:
+            for j in (40, 41):
+                ref.missed(cmds[max(i for i in cmds if i <= j - 1 - N)], float(T_l[j - 1]))
+        if 42 <= k < 45:
+            front.observe(k * PNS, meas, load_at)
+            ref.estimator.update(*meas)
+        else:
+            u = front.sample(k * PNS, k * sc.period, sc.period, meas, res.w_ref[k], T_l[k], load_at)
+            assert u == ref.step(k * sc.period, sc.period, *meas, res.w_ref[k], T_l[k]), k
+            cmds[k] = u
+        assert front.joints == ref.joints, k
+    assert front.n == {"estimator_predictions": 2, "estimator_restarts": 0, "estimator_observations": 3}
+    assert front.joints != tuple(res.estimated_joints[49])   # (the bridge is not the offline run's)
+
+
 def test_a_long_gap_restarts_the_estimator():
     sc = _short("paper_fig3_encoders", 0.25)
     res = simulate(sc, "pi")
@@ -143,7 +210,7 @@ def test_a_long_gap_restarts_the_estimator():
     front.reset(res.u_init)
     gap = MAX_BRIDGE + 2
     _feed(front, res, [0, 1, 2 + gap], load_at)
-    assert front.n == {"estimator_predictions": 0, "estimator_restarts": 1}
+    assert front.n == {"estimator_predictions": 0, "estimator_restarts": 1, "estimator_observations": 0}
     kf = front.front.estimator.kf
     assert kf.steps == 1                                 # started over from that measurement
 

@@ -440,10 +440,26 @@ class ControllerNode(Refusals, ManagedNode):
                 return
             if self._too_late(s, margin_ns):
                 self.n["skipped_samples"] += 1
+                if self.sensed:
+                    self._observe(s, y)
                 return
             self._compute(s, *y)
         elif r != SS.REPEAT:
+            cur = self.latest
+            if self.sensed and cur is not None and cur[0] != self._last_tick_stamp:
+                self._observe(cur[0], cur[1:])      # replaced before a tick computed it
             self.latest = (s, *y)
+
+    def _observe(self, s: int, y) -> None:
+        """A sensed sample not computed: the estimator still takes its measurement
+        (``SampleFrontEnd.observe``), so the next sample computed is estimated as ``backlash sim``
+        estimates it."""
+        try:
+            self.ctrl.observe(s, y, self.load.value_at)
+        except Exception as exc:   # noqa: BLE001 - a core failure must not kill the loop
+            self.n["errors"] += 1
+            if self._throttle("errors"):
+                self.get_logger().error(f"estimator update failed at t = {s * 1e-9:.6f} s: {exc}")
 
     def _readers_matched(self) -> bool:
         """Have /motor_torque_command, /controller_state and record_batch the readers the run waits

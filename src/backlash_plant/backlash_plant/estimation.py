@@ -145,10 +145,14 @@ class SampleFrontEnd:
     as ``cdr.parse_measured_joint_states_raw`` gives them: ``front.step`` as ``backlash sim`` calls
     it. ``T_l_applied`` NaN (a motor encoder alone: joint_states has no load joint) is the load
     torque in force at t_{k-1}, ``load_at(s - period_ns)``, the profile the plant applies. Samples
-    skipped since the last one (wall clock) are predicted over (``front.missed``) with the torques
-    that acted then as far as the node knows them: its own command of sample j-1-N (the newest
-    computed at or before it, which the plant holds), and ``load_at(t_{j-1})``; a gap of more than
-    :data:`MAX_BRIDGE` periods restarts the estimator instead. Counters in ``n``.
+    that never reached the node since the last one it took (wall clock) are predicted over
+    (``front.missed``) with the torques that acted then as far as the node knows them: its own
+    command of sample j-1-N (the newest computed at or before it, which the plant holds), and
+    ``load_at(t_{j-1})``; a gap of more than :data:`MAX_BRIDGE` periods restarts the estimator
+    instead. A sample that reached the node but is not computed (skipped as too late) is
+    ``observe(s, y, load_at)``: its measurement still corrects the estimator, with the torques its
+    joint_states says acted, so that the next sample computed starts from the estimate ``backlash
+    sim`` would have. Counters in ``n``.
 
     With a ``Planning`` controller (the MPC's ``command_plan``) it plans too: ``plan()`` is the
     controller's plan from the last estimate, kept, and over a gap after it the estimator predicts
@@ -164,9 +168,10 @@ class SampleFrontEnd:
         self.controller = controller
         self.period_ns = int(period_ns)
         self.delay = int(control_delay)
-        self.n = {"estimator_predictions": 0, "estimator_restarts": 0}
+        self.n = {"estimator_predictions": 0, "estimator_restarts": 0, "estimator_observations": 0}
         self._cmds = []               # (stamp, command) of the last delay + 2 computed samples
         self._last = -1               # stamp of the last sample computed
+        self._seen = -1               # stamp of the last sample the estimator took (computed or observed)
         self._applied = 0.0           # the last motor torque joint_states said had acted
         self._plan = ()               # plan() of the last sample computed (u_{k+1}, ..., u_{k+M})
 
@@ -191,7 +196,7 @@ class SampleFrontEnd:
     def reset(self, u_prev: float = 0.0) -> None:
         self.front.reset(u_prev)
         self._cmds = []
-        self._last = -1
+        self._last = self._seen = -1
         self._applied = float(u_prev)
         self._plan = ()
 
@@ -210,16 +215,18 @@ class SampleFrontEnd:
         self.controller.resume(n)
 
     def sample(self, s: int, t: float, period: float, y, w_ref: float, T_l: float, load_at) -> float:
+        seen = self._seen
+        if s <= seen:
+            return                     # (taken already: a resent sample)
         th_m, th_l, w_m, w_l, T_m_a, T_l_a = y
         pns = self.period_ns
         if T_l_a != T_l_a:
             T_l_a = load_at(s - pns)
-        last = self._last
-        if last >= 0 and s - last > pns:
-            self._bridge(last, s, load_at)
+        if seen >= 0 and s - seen > pns:
+            self._bridge(seen, s, load_at)
         self._plan = ()                # (a sample whose plan() is not asked for has none)
         u = self.front.step(t, period, th_m, th_l, w_m, w_l, T_m_a, T_l_a, w_ref, T_l)
-        self._last = s
+        self._last = self._seen = s
         self._applied = T_m_a
         cmds = self._cmds
         cmds.append((s, u))
@@ -227,16 +234,36 @@ class SampleFrontEnd:
             del cmds[0]
         return u
 
-    def _bridge(self, last: int, s: int, load_at) -> None:
+    def observe(self, s: int, y, load_at) -> None:
+        """Sample ``s`` (``y`` as in ``sample``), newer than the last one taken, not computed: the
+        estimator's update (predict with the torques that acted, correct with the measurement);
+        the controller is not called (the node's ``resume``/``skip`` at the next sample computed
+        tells it of the gap) and the plan of the last sample computed stays in force."""
+        seen = self._seen
+        if s <= seen:
+            return                     # (taken already: a resent sample)
+        th_m, th_l, w_m, w_l, T_m_a, T_l_a = y
         pns = self.period_ns
-        gap = (s - last) // pns - 1          # samples never computed between the two
+        if T_l_a != T_l_a:
+            T_l_a = load_at(s - pns)
+        if seen >= 0 and s - seen > pns:
+            self._bridge(seen, s, load_at)
+        self.front.estimate = self.front.estimator.update(th_m, th_l, w_m, w_l, T_m_a, T_l_a)
+        self._seen = s
+        self._applied = T_m_a
+        self.n["estimator_observations"] += 1
+
+    def _bridge(self, seen: int, s: int, load_at) -> None:
+        pns = self.period_ns
+        gap = (s - seen) // pns - 1          # samples never taken between the two
         if gap > MAX_BRIDGE:
             self.front.estimator.reset()     # starts over from the next measurement
             self.n["estimator_restarts"] += 1
             return
         plan = self._plan
+        last = self._last
         for j in range(1, gap + 1):
-            t_j = last + j * pns
+            t_j = seen + j * pns
             due = t_j - (1 + self.delay) * pns   # the command acting over [t_{j-1}, t_j]
             if plan and due > last:              # never computed: the last plan's entry for it
                 T_m = plan[min((due - last) // pns, len(plan)) - 1]
