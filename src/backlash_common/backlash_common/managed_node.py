@@ -29,6 +29,7 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 from . import node_parameters as N
+from .node_logger import NodeLogger
 from .parameters import NodeConfigError, declare_parameters
 from .validation import ConfigError
 
@@ -85,6 +86,13 @@ class ManagedNode(LifecycleNode):
         srv = getattr(self, "_service_change_state", None)
         if srv is not None:
             srv.callback = self._guarded(srv.callback)
+
+    def get_logger(self):
+        """The node's logger as a :class:`NodeLogger` (rclpy's, without its 0.3-0.5 ms a call)."""
+        lg = self.__dict__.get("_node_logger")
+        if lg is None or lg.logger is not self._logger:
+            lg = self._node_logger = NodeLogger(self._logger)
+        return lg
 
     def _guarded(self, inner):
         def change_state(req, resp):
