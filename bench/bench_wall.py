@@ -25,7 +25,8 @@ paper_fig3; the encoders' scenario has its own control delay, 1):
                               (backlash_tools.wall_defaults: explicit_c, command_plan 16, given a C
                               compiler); hogdefault-mpc, longdefault-mpc, longhogdefault-mpc,
                               delay1default-mpc: the same in hog-mpc, long-mpc, longhogplan-mpc
-                              and delay1-mpc
+                              and delay1-mpc; delay2default-mpc: with --control-delay 2 (the
+                              default delay of paper_fig3, not of the encoders' scenario)
     delay1-pi, delay1-mpc     the same with --control-delay 1
     explicitc-mpc             paper-mpc with the explicit law in generated C (solver:=explicit_c)
     direct-pi, direct-mpc     the recorder with readers of its own on the per-sample topics (as
@@ -337,9 +338,9 @@ def main(argv=None) -> int:
                     p.wait()
         else:
             kw = {}
-            if setup in ("delay1", "delay1default"):
-                kw["delay"] = 1
-                if setup == "delay1default":
+            if setup in ("delay1", "delay1default", "delay2default"):
+                kw["delay"] = 2 if setup == "delay2default" else 1
+                if setup.endswith("default"):
                     kw["node_params"] = cli_params(kind, paper)
             elif setup == "direct":
                 kw["record_batch"] = False

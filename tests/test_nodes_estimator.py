@@ -126,13 +126,17 @@ def test_ideal_sensors_publish_no_estimate(tmp_path):
                                                 if node.count_publishers(t)]
 
 
-@pytest.mark.parametrize("kind,trigger", [("pi", "sample"), ("mpc", "sample"), ("mpc", "timer")])
-def test_a_wall_clock_sample_skipped_as_too_late_still_corrects_the_estimate(kind, trigger, tmp_path, monkeypatch):
+@pytest.mark.parametrize("kind,trigger,plan,max_torque", [
+    ("pi", "sample", 0, None), ("mpc", "sample", 0, None), ("mpc", "timer", 0, None),
+    ("mpc", "sample", 8, None), ("mpc", "sample", 8, 5.0)])
+def test_a_wall_clock_sample_skipped_as_too_late_still_corrects_the_estimate(kind, trigger, plan, max_torque,
+                                                                            tmp_path, monkeypatch):
     """Wall clock: the samples that queued up behind a late one are skipped (``_serve_queue``, the
     node's clock a fake one; ``trigger`` timer: replaced by newer ones before a tick), but their
     measurements still reach the estimator (``SampleFrontEnd.observe``): at the next sample
     computed the estimate is the offline run's, bit for bit (predicted over blind, as before, it
-    was not)."""
+    was not). With ``command_plan`` the front end keeps each plan the node sends, and drops it
+    when the node sends the command alone (a plan entry beyond the node's ``max_torque``)."""
     from types import SimpleNamespace
     from rclpy.serialization import serialize_message
     from backlash_common import controller_node as CN
@@ -144,7 +148,9 @@ def test_a_wall_clock_sample_skipped_as_too_late_still_corrects_the_estimate(kin
         ref = c.create_publisher(JointState, T.SPEED_REFERENCE, T.qos(T.SPEED_REFERENCE))
         load = c.create_publisher(JointState, T.LOAD_TORQUE, T.qos(T.LOAD_TORQUE))
         node = h.add(NODES[kind](context=h.ctx, parameter_overrides=params(
-            scenario=str(path), clock="wall", diagnostics_period=10.0, trigger=trigger)))
+            scenario=str(path), clock="wall", diagnostics_period=10.0, trigger=trigger,
+            **({"command_plan": plan} if plan else {}), **({"max_torque": max_torque} if max_torque else {}))))
+        cmds = Collector(c, [T.MOTOR_TORQUE_COMMAND]).msgs[T.MOTOR_TORQUE_COMMAND]
         assert node.sensed and node.delay == 1 and not node.sim
         assert h.spin_until(lambda: ref.get_subscription_count() >= 1 and load.get_subscription_count() >= 1, 10)
         for k in _changes(res.w_ref):
@@ -172,6 +178,12 @@ def test_a_wall_clock_sample_skipped_as_too_late_still_corrects_the_estimate(kin
                 node._wall_tick()                    # (the node's timer, not spun here)
             assert node.last_stamp == ks[-1] * PNS, node.n
             assert node.ctrl.joints == tuple(res.estimated_joints[ks[-1]]), ks[-1]
+            if plan:
+                assert h.spin_until(lambda: cmds and cmds[-1][0] == ks[-1] * PNS, 5)
+                sent = tuple(cmds[-1][1].effort[1:])
+                assert node.ctrl._plan == sent and len(sent) in (0, plan), (ks[-1], sent)
+                planned.append(bool(sent))
+        planned = []
         with monkeypatch.context() as m:
             m.setattr(CN, "time", SimpleNamespace(monotonic_ns=lambda: now[0], perf_counter=time.perf_counter,
                                                  process_time=time.process_time))
@@ -181,6 +193,8 @@ def test_a_wall_clock_sample_skipped_as_too_late_still_corrects_the_estimate(kin
             for k in range(62, 80):
                 serve(k)
         stats = node.stats()
+    if plan:               # the test has teeth: both kinds of command were sent
+        assert any(planned) and (max_torque is None or not all(planned)), planned
     if trigger == "sample":
         assert stats["skipped_samples"] == 11 and stats["backlog_max"] == 12
     assert stats["estimator_observations"] == 11 and stats["estimator_predictions"] == 0
