@@ -37,6 +37,24 @@ def _changes(v):
     return [0] + [k for k in range(1, len(v)) if v[k] != v[k - 1]]
 
 
+def _send_profile(h, node, ref, load, res):
+    """The offline run's profile, on change, until the node has it all."""
+    for k in _changes(res.w_ref):
+        ref.publish(T.speed_reference(k * PNS, res.w_ref[k]))
+    for k in _changes(res.T_l):
+        load.publish(T.load_torque(k * PNS, res.T_l[k]))
+    assert h.spin_until(lambda: node.ref.count == len(_changes(res.w_ref))
+                        and node.load.count == len(_changes(res.T_l)), 5)
+
+
+def _measured(res, k):
+    """The measured joint_states of the offline run's sample k (effort: the torques that acted)."""
+    y = res.measured[k]
+    Tm = res.u_init if k == 0 else res.T_m[k - 1]
+    Tl = res.T_l[0] if k == 0 else res.T_l[k - 1]
+    return T.measured_joint_states(k * PNS, y[0], y[1], y[2], y[3], Tm, Tl)
+
+
 @pytest.mark.parametrize("kind", ["pi", "mpc"])
 @pytest.mark.parametrize("name", ["paper_fig3_encoders", "paper_fig3_motor_encoder"])
 def test_controller_node_publishes_the_offline_estimate(name, kind, tmp_path):
@@ -53,18 +71,10 @@ def test_controller_node_publishes_the_offline_estimate(name, kind, tmp_path):
         assert node.sensed and node.delay == 1
         assert h.spin_until(lambda: js.get_subscription_count() >= 1 and ref.get_subscription_count() >= 1
                             and load.get_subscription_count() >= 1 and rec.matched(), 10)
-        for k in _changes(res.w_ref):
-            ref.publish(T.speed_reference(k * PNS, res.w_ref[k]))
-        for k in _changes(res.T_l):
-            load.publish(T.load_torque(k * PNS, res.T_l[k]))
-        assert h.spin_until(lambda: node.ref.count == len(_changes(res.w_ref))
-                            and node.load.count == len(_changes(res.T_l)), 5)
+        _send_profile(h, node, ref, load, res)
         cmds = rec.msgs[T.MOTOR_TORQUE_COMMAND]
         for k in range(n):
-            y = res.measured[k]
-            Tm = res.u_init if k == 0 else res.T_m[k - 1]
-            Tl = res.T_l[0] if k == 0 else res.T_l[k - 1]
-            js.publish(T.measured_joint_states(k * PNS, y[0], y[1], y[2], y[3], Tm, Tl))
+            js.publish(_measured(res, k))
             assert h.spin_until(lambda: len(cmds) == k + 1, 5), k
         est = rec.msgs[T.ESTIMATED_JOINT_STATES]
         assert h.spin_until(lambda: len(est) == n, 5)
@@ -144,7 +154,6 @@ def test_a_wall_clock_sample_skipped_as_too_late_still_corrects_the_estimate(kin
     res = simulate(load_scenario(path), kind)
     with Harness() as h:
         c = h.client("est_client")
-        js = c.create_publisher(JointState, T.JOINT_STATES, T.qos(T.JOINT_STATES))
         ref = c.create_publisher(JointState, T.SPEED_REFERENCE, T.qos(T.SPEED_REFERENCE))
         load = c.create_publisher(JointState, T.LOAD_TORQUE, T.qos(T.LOAD_TORQUE))
         node = h.add(NODES[kind](context=h.ctx, parameter_overrides=params(
@@ -153,22 +162,11 @@ def test_a_wall_clock_sample_skipped_as_too_late_still_corrects_the_estimate(kin
         cmds = Collector(c, [T.MOTOR_TORQUE_COMMAND]).msgs[T.MOTOR_TORQUE_COMMAND]
         assert node.sensed and node.delay == 1 and not node.sim
         assert h.spin_until(lambda: ref.get_subscription_count() >= 1 and load.get_subscription_count() >= 1, 10)
-        for k in _changes(res.w_ref):
-            ref.publish(T.speed_reference(k * PNS, res.w_ref[k]))
-        for k in _changes(res.T_l):
-            load.publish(T.load_torque(k * PNS, res.T_l[k]))
-        assert h.spin_until(lambda: node.ref.count == len(_changes(res.w_ref))
-                            and node.load.count == len(_changes(res.T_l)), 5)
-
-        def msg(k):
-            y = res.measured[k]
-            Tm = res.u_init if k == 0 else res.T_m[k - 1]
-            Tl = res.T_l[0] if k == 0 else res.T_l[k - 1]
-            return serialize_message(T.measured_joint_states(k * PNS, y[0], y[1], y[2], y[3], Tm, Tl)), None
+        _send_profile(h, node, ref, load, res)
         now = [10**12]
 
         def serve(*ks):
-            msgs = [msg(k) for k in ks]
+            msgs = [(serialize_message(_measured(res, k)), None) for k in ks]
             now[0] = 10**12 + ks[-1] * PNS           # the newest on time, the queued ones late
             if trigger == "sample":
                 node._serve_queue(lambda: msgs.pop(0) if msgs else None)

@@ -21,18 +21,40 @@ def _short(name, duration=0.1):
     return replace(load_scenario(name), duration=duration)
 
 
+def _meas(res, k, drop_load=False):
+    """Sample k as the node hands it over: the measured joints and joint_states' effort (the
+    torques that acted over [t_{k-1}, t_k]; the load's NaN without a load joint)."""
+    y = res.measured[k]
+    Tm = res.u_init if k == 0 else res.T_m[k - 1]
+    Tl = res.T_l[0] if k == 0 else res.T_l[k - 1]
+    return y[0], y[1], y[2], y[3], Tm, math.nan if drop_load else Tl
+
+
 def _feed(front, res, ks, load_at, drop_load=False):
-    """The nodes' call for each sample k in ks: the measurement and joint_states' effort."""
+    """The nodes' call for each sample k in ks."""
     sc = res.scenario
     out = {}
     for k in ks:
-        y = res.measured[k]
-        Tm = res.u_init if k == 0 else res.T_m[k - 1]
-        Tl = res.T_l[0] if k == 0 else res.T_l[k - 1]
-        meas = (y[0], y[1], y[2], y[3], Tm, math.nan if drop_load else Tl)
+        meas = _meas(res, k, drop_load)
         u = front.sample(k * PNS, k * sc.period, sc.period, meas, res.w_ref[k], res.T_l[k], load_at)
         out[k] = (u, front.joints)
     return out
+
+
+def _pi_fronts(name):
+    """The offline PI run of ``name`` (30 ms), the profile's load_at, and two front ends from its
+    start: ``SampleFrontEnd`` and the reference ``EstimatedController`` a test drives by hand."""
+    sc = _short(name, 0.03)
+    res = simulate(sc, "pi")
+    T_l = res.T_l
+
+    def load_at(s):
+        return float(T_l[max(s // PNS, 0)])
+    front = SampleFrontEnd(make_controller(sc, "pi"), sc, PNS, res.control_delay)
+    front.reset(res.u_init)
+    ref = EstimatedController(make_controller(sc, "pi"), make_estimator(sc))
+    ref.reset(res.u_init)
+    return sc, res, res.control_delay, T_l, load_at, front, ref
 
 
 @pytest.mark.parametrize("kind", ["pi", "mpc"])
@@ -57,17 +79,7 @@ def test_fed_the_measurement_it_gives_the_offline_run(name, kind):
 
 
 def test_skipped_samples_are_predicted_over_with_the_torques_that_acted():
-    sc = _short("paper_fig3_motor_encoder", 0.03)
-    res = simulate(sc, "pi")
-    N = res.control_delay
-    T_l = res.T_l
-
-    def load_at(s):
-        return float(T_l[max(s // PNS, 0)])
-    front = SampleFrontEnd(make_controller(sc, "pi"), sc, PNS, N)
-    front.reset(res.u_init)
-    ref = EstimatedController(make_controller(sc, "pi"), make_estimator(sc))
-    ref.reset(res.u_init)
+    sc, res, N, T_l, load_at, front, ref = _pi_fronts("paper_fig3_motor_encoder")
     ks = list(range(40)) + list(range(45, 60))          # samples 40..44 never arrive
     got = _feed(front, res, ks, load_at)
     cmds = {}
@@ -77,10 +89,7 @@ def test_skipped_samples_are_predicted_over_with_the_torques_that_acted():
                 due = j - 1 - N
                 T_m = cmds[max(i for i in cmds if i <= due)]
                 ref.missed(T_m, float(T_l[j - 1]))
-        y = res.measured[k]
-        Tm = res.u_init if k == 0 else res.T_m[k - 1]
-        Tl = T_l[0] if k == 0 else T_l[k - 1]
-        u = ref.step(k * sc.period, sc.period, y[0], y[1], y[2], y[3], Tm, Tl, res.w_ref[k], T_l[k])
+        u = ref.step(k * sc.period, sc.period, *_meas(res, k), res.w_ref[k], T_l[k])
         cmds[k] = u
         assert got[k] == (u, ref.joints), k
     assert front.n["estimator_predictions"] == 5
@@ -115,13 +124,9 @@ def test_with_a_plan_a_gap_is_predicted_over_with_the_plans_entries(dropped):
                 used.append((T_m, held))
                 ref.missed(T_m, float(T_l[j - 1]))
             ref.controller.resume(5)
-        y = res.measured[k]
-        Tm = res.u_init if k == 0 else res.T_m[k - 1]
-        Tl = T_l[0] if k == 0 else T_l[k - 1]
-        meas = (y[0], y[1], y[2], y[3], Tm, math.nan)
+        meas = _meas(res, k, drop_load=True)
         u = front.sample(k * PNS, k * sc.period, sc.period, meas, res.w_ref[k], res.T_l[k], load_at)
-        assert u == ref.step(k * sc.period, sc.period, y[0], y[1], y[2], y[3], Tm, load_at(k * PNS - PNS),
-                             res.w_ref[k], T_l[k]), k
+        assert u == ref.step(k * sc.period, sc.period, *meas[:5], load_at(k * PNS - PNS), res.w_ref[k], T_l[k]), k
         assert front.joints == ref.joints, k
         cmds[k] = u
         last_plan = front.plan()
@@ -136,10 +141,10 @@ def test_with_a_plan_a_gap_is_predicted_over_with_the_plans_entries(dropped):
 @pytest.mark.parametrize("kind", ["pi", "mpc"])
 @pytest.mark.parametrize("name", ["paper_fig3_encoders", "paper_fig3_motor_encoder"])
 def test_an_observed_sample_corrects_the_estimate_as_the_offline_run(name, kind):
-    """Samples 40..44 reach the node but are not computed (``observe``): the estimator takes each
-    with the torques joint_states says acted, so its estimate is the offline run's at every
-    sample, observed or computed, bit for bit (the commands after the gap are the controller's
-    own: it was not called over it)."""
+    """Samples 40..44 reach the node but are not computed (``observe``; 44 then computed after
+    all, without a second update): the estimator takes each with the torques joint_states says
+    acted, so its estimate is the offline run's at every sample, observed or computed, bit for
+    bit; the controller gets that estimate (a twin fed it gives the same commands)."""
     sc = _short(name, 0.03)
     res = simulate(sc, kind)
     T_l = res.T_l
@@ -148,17 +153,17 @@ def test_an_observed_sample_corrects_the_estimate_as_the_offline_run(name, kind)
         return float(T_l[max(s // PNS, 0)])
     front = SampleFrontEnd(make_controller(sc, kind), sc, PNS, res.control_delay)
     front.reset(res.u_init)
+    twin = make_controller(sc, kind)
+    twin.reset(res.u_init)
     drop_load = not sc.sensors.measures_load
     for k in range(60):
-        y = res.measured[k]
-        Tm = res.u_init if k == 0 else res.T_m[k - 1]
-        Tl = T_l[0] if k == 0 else T_l[k - 1]
-        meas = (y[0], y[1], y[2], y[3], Tm, math.nan if drop_load else Tl)
+        meas = _meas(res, k, drop_load)
         if 40 <= k < 45:
             front.observe(k * PNS, meas, load_at)
             front.observe(k * PNS, meas, load_at)      # (a resent sample: taken once)
-        else:
-            front.sample(k * PNS, k * sc.period, sc.period, meas, res.w_ref[k], T_l[k], load_at)
+        if not 40 <= k < 44:
+            u = front.sample(k * PNS, k * sc.period, sc.period, meas, res.w_ref[k], T_l[k], load_at)
+            assert u == twin.update(k * sc.period, sc.period, *front.front.estimate, res.w_ref[k], T_l[k]), k
         assert front.joints == tuple(res.estimated_joints[k]), k
     assert front.n == {"estimator_predictions": 0, "estimator_restarts": 0, "estimator_observations": 5}
 
@@ -167,23 +172,10 @@ def test_samples_that_never_came_before_an_observed_one_are_predicted_over():
     """40, 41 never come, 42..44 are observed, 45 is computed: the bridge predicts over 40 and 41
     with the commands that acted (as in the test above: the node's own), then the observed samples
     correct the estimate with their torques."""
-    sc = _short("paper_fig3_encoders", 0.03)
-    res = simulate(sc, "pi")
-    N = res.control_delay
-    T_l = res.T_l
-
-    def load_at(s):
-        return float(T_l[max(s // PNS, 0)])
-    front = SampleFrontEnd(make_controller(sc, "pi"), sc, PNS, N)
-    front.reset(res.u_init)
-    ref = EstimatedController(make_controller(sc, "pi"), make_estimator(sc))
-    ref.reset(res.u_init)
+    sc, res, N, T_l, load_at, front, ref = _pi_fronts("paper_fig3_encoders")
     cmds = {}
     for k in list(range(40)) + list(range(42, 50)):
-        y = res.measured[k]
-        Tm = res.u_init if k == 0 else res.T_m[k - 1]
-        Tl = T_l[0] if k == 0 else T_l[k - 1]
-        meas = (y[0], y[1], y[2], y[3], Tm, Tl)
+        meas = _meas(res, k)
         if k == 42:
             for j in (40, 41):
                 ref.missed(cmds[max(i for i in cmds if i <= j - 1 - N)], float(T_l[j - 1]))

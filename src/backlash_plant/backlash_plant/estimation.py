@@ -215,19 +215,18 @@ class SampleFrontEnd:
         self.controller.resume(n)
 
     def sample(self, s: int, t: float, period: float, y, w_ref: float, T_l: float, load_at) -> float:
-        seen = self._seen
-        if s <= seen:
-            return                     # (taken already: a resent sample)
-        th_m, th_l, w_m, w_l, T_m_a, T_l_a = y
-        pns = self.period_ns
-        if T_l_a != T_l_a:
-            T_l_a = load_at(s - pns)
-        if seen >= 0 and s - seen > pns:
-            self._bridge(seen, s, load_at)
-        self._plan = ()                # (a sample whose plan() is not asked for has none)
-        u = self.front.step(t, period, th_m, th_l, w_m, w_l, T_m_a, T_l_a, w_ref, T_l)
-        self._last = self._seen = s
-        self._applied = T_m_a
+        if s <= self._seen:
+            # taken already (observed, then computed after all): the estimate has its measurement
+            self._plan = ()
+            w_m, w_l, dtheta = self.front.estimate
+            u = self.controller.update(t, period, w_m, w_l, dtheta, w_ref, T_l)
+        else:
+            th_m, th_l, w_m, w_l, T_m_a, T_l_a = self._catch_up(s, y, load_at)
+            self._plan = ()            # (a sample whose plan() is not asked for has none)
+            u = self.front.step(t, period, th_m, th_l, w_m, w_l, T_m_a, T_l_a, w_ref, T_l)
+            self._seen = s
+            self._applied = T_m_a
+        self._last = s
         cmds = self._cmds
         cmds.append((s, u))
         if len(cmds) > self.delay + 2:
@@ -235,23 +234,29 @@ class SampleFrontEnd:
         return u
 
     def observe(self, s: int, y, load_at) -> None:
-        """Sample ``s`` (``y`` as in ``sample``), newer than the last one taken, not computed: the
-        estimator's update (predict with the torques that acted, correct with the measurement);
-        the controller is not called (the node's ``resume``/``skip`` at the next sample computed
-        tells it of the gap) and the plan of the last sample computed stays in force."""
-        seen = self._seen
-        if s <= seen:
-            return                     # (taken already: a resent sample)
-        th_m, th_l, w_m, w_l, T_m_a, T_l_a = y
-        pns = self.period_ns
-        if T_l_a != T_l_a:
-            T_l_a = load_at(s - pns)
-        if seen >= 0 and s - seen > pns:
-            self._bridge(seen, s, load_at)
+        """Sample ``s`` (``y`` as in ``sample``), not computed: the estimator's update (predict
+        with the torques that acted, correct with the measurement); the controller is not called
+        (the node's ``resume``/``skip`` at the next sample computed tells it of the gap) and the
+        plan of the last sample computed stays in force. A sample taken already is ignored."""
+        if s <= self._seen:
+            return
+        th_m, th_l, w_m, w_l, T_m_a, T_l_a = self._catch_up(s, y, load_at)
         self.front.estimate = self.front.estimator.update(th_m, th_l, w_m, w_l, T_m_a, T_l_a)
         self._seen = s
         self._applied = T_m_a
         self.n["estimator_observations"] += 1
+
+    def _catch_up(self, s: int, y, load_at) -> tuple:
+        """``y`` with ``T_l_applied`` known (NaN: the profile's, ``load_at(t_{k-1})``), once the
+        estimator has predicted over the samples never taken since the last one."""
+        th_m, th_l, w_m, w_l, T_m_a, T_l_a = y
+        pns = self.period_ns
+        if T_l_a != T_l_a:
+            T_l_a = load_at(s - pns)
+        seen = self._seen
+        if seen >= 0 and s - seen > pns:
+            self._bridge(seen, s, load_at)
+        return th_m, th_l, w_m, w_l, T_m_a, T_l_a
 
     def _bridge(self, seen: int, s: int, load_at) -> None:
         pns = self.period_ns
