@@ -88,7 +88,7 @@ class ManagedNode(LifecycleNode):
             srv.callback = self._guarded(srv.callback)
 
     def get_logger(self):
-        """The node's logger as a :class:`NodeLogger` (rclpy's, without its 0.3-0.5 ms a call)."""
+        """The node's logger as a :class:`NodeLogger` (rclpy's, without its 0.2-0.5 ms a call)."""
         lg = self.__dict__.get("_node_logger")
         if lg is None or lg.logger is not self._logger:
             lg = self._node_logger = NodeLogger(self._logger)

@@ -1,8 +1,8 @@
 """The nodes' logger: rclpy's, without its per-call cost in the real-time loop.
 
 rclpy's ``RcutilsLogger.log`` finds its caller with ``inspect.getframeinfo`` (which reads the
-caller's source file) and ``os.path.realpath`` on every call: 300-550 us a message on this
-machine, about 18 ms for the first from a module, where a period is 250 us. So one throttled
+caller's source file) and ``os.path.realpath`` on every call: 200-550 us a message on this
+machine, 14-20 ms for the first from a module, where a period is 250 us. So one throttled
 warning in the wall-clock loop (a late command at start) stalled the plant for 1 ms and cost
 the next samples their deadlines. :class:`NodeLogger` makes the same C call (``rcutils_log``:
 console, log file and /rosout alike) with the caller's function, file and line read off its
@@ -10,9 +10,8 @@ frame: 6-8 us (bench/bench_logging.py).
 """
 from __future__ import annotations
 
-import sys
-
 import os
+import sys
 
 from rclpy.impl import rcutils_logger
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
