@@ -86,7 +86,9 @@ def test_wall_run_semantics(kind, margin, solver, tmp_path):
     # never got the unpublished ones)
     computed = sorted(cmd)
     assert computed[0] >= 0 and computed[-1] < n * pns and len(computed) == len(set(computed))
-    assert n - len(computed) == m["controller"]["skipped_samples"] + unpub
+    counters = {k: v for k, v in m["controller"].items() if type(v) is int and v}   # (for a failure's message)
+    assert n - len(computed) == m["controller"]["skipped_samples"] + unpub, (
+        counters, m["plant"].get("missed_periods"), sorted(set(range(n)) - {c // pns for c in computed}))
     u = {s: cmd[s][0].effort[0] for s in computed}
     plans = {s: tuple(cmd[s][0].effort[1:]) for s in computed}
     assert all(cmd[s][0].name == ["motor"] + [f"motor/plan/{j}" for j in range(1, plan + 1)] for s in computed)
@@ -103,7 +105,7 @@ def test_wall_run_semantics(kind, margin, solver, tmp_path):
                 ctrl.skip(k - last - 1)
         last = k
         w_m, w_l, th_m, th_l = x[k]                  # a computed sample was published
-        assert ctrl.update(k * sc.period, sc.period, w_m, w_l, th_m - th_l, w_ref[k], T_l[k]) == u[s], k
+        assert ctrl.update(k * sc.period, sc.period, w_m, w_l, th_m - th_l, w_ref[k], T_l[k]) == u[s], (k, counters)
         if plan:
             assert ctrl.plan() == plans[s], k
     # each interval's torque: the command due, or an earlier one held / applied late, or zero
