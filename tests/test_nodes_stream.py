@@ -119,6 +119,61 @@ def test_the_wall_clock_controller_catches_up_on_the_samples_that_can_still_be_o
     assert node.n["skipped_samples"] == 8 and node.n["backlog_max"] == 12
 
 
+def _fake_clock(monkeypatch, now):
+    from types import SimpleNamespace
+    from backlash_common import controller_node as CN
+    monkeypatch.setattr(CN, "time", SimpleNamespace(monotonic_ns=lambda: now[0], perf_counter=time.perf_counter,
+                                                    process_time=time.process_time))
+
+
+def test_the_wall_clock_controller_goes_on_after_the_plant_stalled(harness, monkeypatch):
+    """A plant held up for longer than max_jump (a loaded VM: 55 periods, max_jump 40) publishes
+    only its newest sample once it caught up: the stream goes on (it is where the plant's clock
+    is, judged from the fastest delivery seen), the controller computes it, skipping the samples
+    between as the offline controller does, and is not reset; a sample far ahead of the plant's
+    clock is still a stray. Then the plant restarts (sample 0 again, a new timeline, much later on
+    the node's clock): its samples are computed, not judged late against the old timeline. The
+    node's clock is a fake one here."""
+    from rclpy.serialization import serialize_message
+    h = harness
+    c = Client(h)
+    node = h.add(PINode(context=h.ctx, parameter_overrides=params(diagnostics_period=10.0, clock="wall",
+                                                                  control_delay=2)))
+    _ready(h, c, node)
+    now = [10**12]
+    w = {k: 0.01 * k for k in range(2000)}
+
+    def serve(k, late=0):
+        """Sample k, taken ``late`` ns after its fastest delivery."""
+        raw = serialize_message(T.joint_states(k * PNS, [w[k], w[k], 0.0, 0.0, 0.0], 0.0, 0.0))
+        now[0] = t0 + k * PNS + late
+        msgs = [(raw, None)]
+        node._serve_queue(lambda: msgs.pop(0) if msgs else None)
+    _fake_clock(monkeypatch, now)
+    t0 = now[0]
+    for k in range(5):
+        serve(k)
+    serve(60, late=2_000)        # samples 5-59 never published (the plant caught up)
+    serve(61)
+    serve(1000, late=-(1000 - 62) * PNS)     # another run's sample, far ahead of the plant's clock
+    serve(62)
+    assert h.spin_until(lambda: len(c.commands()) == 8, 5), node.n
+    got = c.commands()
+    assert [s // PNS for s, _ in got] == [0, 1, 2, 3, 4, 60, 61, 62]
+    ref = PIController(node.ctrl.params)         # (the PI's sum runs over the samples it computed)
+    w_ref, T_l = node.ref.value_at(0), node.load.value_at(0)
+    assert [u for _, u in got] == [ref.update(k * 250e-6, 250e-6, w[k], w[k], 0.0, w_ref, T_l)
+                                   for k in (0, 1, 2, 3, 4, 60, 61, 62)]
+    assert node.n["stray_states"] == 1 and node.n["stream_resyncs"] == 0 and node.n["skipped_samples"] == 0
+    # the plant restarts 10 s later on the node's clock: a new timeline
+    t0 = now[0] + 10**10
+    for k in range(4):
+        serve(k)
+    assert h.spin_until(lambda: len(c.commands()) == 12, 5), node.n
+    assert [s // PNS for s, _ in c.commands()[8:]] == [0, 1, 2, 3]
+    assert node.n["stream_restarts"] == 1 and node.n["skipped_samples"] == 0
+
+
 def test_a_restarted_stream_resets_the_controller_and_is_answered(harness):
     h = harness
     c = Client(h)

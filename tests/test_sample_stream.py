@@ -47,6 +47,28 @@ def test_another_stream_takes_over_after_confirm_samples_in_a_row():
     assert g.n["stream_resyncs"] == 1 and g.n["stray_states"] == 2
 
 
+def test_a_plant_that_stalled_goes_on():
+    """Wall clock: a plant held up for longer than max_jump publishes only its newest sample once
+    it caught up. With the stamp the plant has reached (R, from the fastest delivery seen) that
+    sample continues the stream; without it, or ahead of R by more than max_jump, it is a stray."""
+    g = _stream()
+    _offer(g, range(10))
+    stalled = 10 + 55                                 # 55 periods held up (max_jump: 40)
+    assert g.offer(stalled * PNS, reached=stalled * PNS - 3_000) == SS.CONTINUE
+    assert g.offer((stalled + 1) * PNS, reached=(stalled + 1) * PNS) == SS.CONTINUE
+    assert g.offer((stalled + 1 + 41) * PNS, reached=(stalled + 1) * PNS) == SS.STRAY   # beyond R + max_jump
+    assert g.offer(9000 * PNS, reached=(stalled + 2) * PNS) == SS.STRAY                 # another run
+    assert g.n["stray_states"] == 2 and g.n["stream_resyncs"] == 0
+    g = _stream()
+    _offer(g, range(10))
+    assert g.offer(65 * PNS) == SS.STRAY                                     # R unknown (the sim clock)
+    assert g.offer(66 * PNS, reached=-1) == SS.STRAY
+    # R behind the stream (a plant whose deliveries got faster) never narrows max_jump
+    g = _stream()
+    _offer(g, range(10))
+    assert g.offer(49 * PNS, reached=0) == SS.CONTINUE
+
+
 def test_restart_at_zero_and_jump_back():
     g = _stream()
     _offer(g, range(100))

@@ -89,6 +89,10 @@ def test_wall_run_semantics(kind, margin, solver, tmp_path):
     counters = {k: v for k, v in m["controller"].items() if type(v) is int and v}   # (for a failure's message)
     assert n - len(computed) == m["controller"]["skipped_samples"] + unpub, (
         counters, m["plant"].get("missed_periods"), sorted(set(range(n)) - {c // pns for c in computed}))
+    # one plant, one stream: nothing refused, no reset (a plant held up for longer than max_jump, which
+    # publishes only its newest sample once it has caught up, goes on: docs/INTERFACES.md)
+    assert all(m["controller"][k] == 0 for k in ("stale_states", "stray_states", "stream_restarts", "stream_resumes",
+                                                 "stream_resyncs")), counters
     u = {s: cmd[s][0].effort[0] for s in computed}
     plans = {s: tuple(cmd[s][0].effort[1:]) for s in computed}
     assert all(cmd[s][0].name == ["motor"] + [f"motor/plan/{j}" for j in range(1, plan + 1)] for s in computed)

@@ -108,8 +108,9 @@ COMMON_PARAMS = (
     N.RECEIVE,
     N.RECORD_BATCH,
     N.WAIT_FOR_RECORDER,
-    P("max_jump", SS.MAX_JUMP, "a /joint_states sample up to this far ahead of the latest one continues the "
-      "stream (wall clock: skipped samples); farther ahead it is refused as a stray (counted) unless "
+    P("max_jump", SS.MAX_JUMP, "a /joint_states sample up to this far ahead of the latest one (wall clock: or "
+      "of the plant's clock, estimated from the fastest delivery seen) continues the stream (wall clock: "
+      "skipped samples, a plant that stalled); farther ahead it is refused as a stray (counted) unless "
       "stream_confirm samples in a row continue it (docs/INTERFACES.md, \"The sample stream\")",
       unit="s", gt=0.0, le=3600.0),
     P("stream_confirm", SS.CONFIRM, "samples in a row, each continuing the last, that make another stream "
@@ -402,7 +403,14 @@ class ControllerNode(Refusals, ManagedNode):
             self.n["start_waits"] += 1           # the plant resends sample 0 until it is answered
             return
         prev = self.stream.last
-        r = self.stream.offer(s)
+        if self.sim:
+            now = 0
+            r = self.stream.offer(s)
+        else:
+            # the stamp the plant has reached (from the fastest delivery seen) continues the stream
+            # too: a plant that stalled publishes only its newest sample, as far ahead as it stalled
+            now = time.monotonic_ns()
+            r = self.stream.offer(s, now - self._arrival_off)
         if r not in SS.ANSWERED:
             if r == SS.STRAY and self._throttle("stray_states"):
                 self.get_logger().warning(
@@ -438,13 +446,15 @@ class ControllerNode(Refusals, ManagedNode):
                 # no command from profile values not known to be complete (the plant holds)
                 self.n["profile_waits"] += 1
                 return
-            if self._too_late(s, margin_ns):
+            if self._too_late(s, now, margin_ns):
                 self.n["skipped_samples"] += 1
                 if self.sensed:
                     self._observe(s, y)
                 return
             self._compute(s, *y)
         elif r != SS.REPEAT:
+            if s:
+                self._lateness(s, now)              # (the stamp reached, for the stream rule)
             cur = self.latest
             if self.sensed and cur is not None and cur[0] != self._last_tick_stamp:
                 self._observe(cur[0], cur[1:])      # replaced before a tick computed it
@@ -485,6 +495,9 @@ class ControllerNode(Refusals, ManagedNode):
         self.pending = None
         self.latest = None
         self._last_tick_stamp = -1
+        if r != SS.RESUME:               # another timeline: its deliveries are measured afresh
+            self._arrival_off = self._arrival_next = 2 ** 62
+            self._arrival_count = 0
         self._last_info = None
         what = {SS.RESTART: "the sample stream restarted", SS.RESUME: "the sample stream resumed (the restart "
                 "was a stray sample)", SS.RESYNC: "another sample stream taken up"}[r]
@@ -528,16 +541,21 @@ class ControllerNode(Refusals, ManagedNode):
                 self._on_joint_states(q[0], margin_ns=2 * self.period_ns)
         self._on_joint_states(last[0])
 
-    def _too_late(self, s: int, margin_ns: int = 0) -> bool:
-        """Wall clock: would the command of sample ``s`` (stamp, ns) reach the plant only after its
-        deadline (tick k+N)? The plant's clock (started once sample 0 was answered) is estimated from
-        the fastest delivery seen (arrival - stamp, its minimum over the last few thousand samples, so
-        that a plant whose timeline slipped is followed): a sample that arrives more than N periods
-        (less ``margin_ns``) later than that is skipped, its command could only be late (a drive's
-        control interrupt skips an overrun the same way)."""
+    def _too_late(self, s: int, now: int, margin_ns: int = 0) -> bool:
+        """Wall clock: would the command of sample ``s`` (stamp, ns; taken at ``now``, monotonic ns)
+        reach the plant only after its deadline (tick k+N)? The plant's clock (started once sample 0
+        was answered) is estimated from the fastest delivery seen (arrival - stamp, its minimum over
+        the last few thousand samples, so that a plant whose timeline slipped is followed): a sample
+        that arrives more than N periods (less ``margin_ns``) later than that is skipped, its command
+        could only be late (a drive's control interrupt skips an overrun the same way)."""
         if s == 0:
             return False          # sample 0 is resent until answered: the plant's clock starts after it
-        now = time.monotonic_ns()
+        return self._lateness(s, now) > self.delay * self.period_ns - margin_ns
+
+    def _lateness(self, s: int, now: int) -> int:
+        """Wall clock: how much later (ns) than the fastest delivery seen sample ``s`` arrived
+        (taken at ``now``); the fastest delivery (arrival - stamp) is the minimum over the last few
+        thousand samples, this one included."""
         off = now - s
         lo = self._arrival_off
         if off < self._arrival_next:
@@ -547,8 +565,8 @@ class ControllerNode(Refusals, ManagedNode):
             self._arrival_off, self._arrival_next, self._arrival_count = self._arrival_next, off, 0
         if off < lo:
             self._arrival_off = off
-            return False
-        return off - lo > self.delay * self.period_ns - margin_ns
+            return 0
+        return off - lo
 
     def _on_reference(self, msg: JointState) -> None:
         try:

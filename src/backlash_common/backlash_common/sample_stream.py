@@ -6,9 +6,12 @@ latest sample ``L`` the controller accepted:
 
 - no stream yet: ``s`` starts it (:data:`START`);
 - ``s == L``: a repetition (:data:`REPEAT`: lockstep's resent sample gets the same command again);
-- ``L < s <= L + max_jump``: the stream goes on (:data:`CONTINUE`; on the wall clock a few samples
-  may be skipped, so a jump ahead up to ``max_jump`` is normal);
-- ``s > L + max_jump``: not this stream (another run, a typo, a replay): refused (:data:`STRAY`),
+- ``L < s <= max(L, R) + max_jump``: the stream goes on (:data:`CONTINUE`; on the wall clock a few
+  samples may be skipped, so a jump ahead up to ``max_jump`` is normal). ``R``: the stamp the
+  source has reached by now as the receiver estimates it (wall clock: the arrival time less the
+  fastest delivery seen; none on the sim clock), so that a plant that stalled, and published only
+  its newest sample once it caught up, goes on however long it stalled;
+- ``s > max(L, R) + max_jump``: not this stream (another run, a typo, a replay): refused (:data:`STRAY`),
   and it captures nothing; only ``confirm`` such samples in a row, each continuing the previous
   one (within ``max_jump``), with no sample of the current stream between them, make it the
   stream (:data:`RESYNC`: the controller lost the stream, e.g. its reader history overflowed);
@@ -67,8 +70,9 @@ class SampleStream:
         for k in ("stale_states", "stray_states", "stream_restarts", "stream_resumes", "stream_resyncs"):
             self.n.setdefault(k, 0)
 
-    def offer(self, s: int) -> str:
-        """Classify the sample stamped ``s`` (ns, >= 0) and take it into the state."""
+    def offer(self, s: int, reached: int = -1) -> str:
+        """Classify the sample stamped ``s`` (ns, >= 0) and take it into the state; ``reached``:
+        R above (ns; -1: none)."""
         L = self.last
         if L < 0:
             self._begin(s)
@@ -83,7 +87,7 @@ class SampleStream:
             self.last, self.old, self.fresh = s, -1, self.confirm
             self._live()
             return RESUME
-        if L < s <= L + self.max_jump_ns:
+        if L < s <= (L if L > reached else reached) + self.max_jump_ns:
             self.last = s
             if self.old >= 0:
                 self.fresh += 1

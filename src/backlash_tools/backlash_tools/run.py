@@ -217,7 +217,8 @@ def _report(args, scenario, facts, read_trace) -> int:
     ctrl = final.get(args.controller) or stats.get(f"{args.controller} controller", {})
     keep_c = ("samples", "fallback_count", "compute_time_median", "compute_time_p99", "tick_missed_share",
               "tick_late_share", "stale_ticks", "rejected_states", "cpu_per_sample", "skipped_samples",
-              "retunes", "retunes_refused", "retune_failures", "retuned_at")
+              "retunes", "retunes_refused", "retune_failures", "retuned_at", "profile_waits", "stale_states",
+              "stray_states", "stream_restarts", "stream_resumes", "stream_resyncs")
     metrics["controller"] = {k: ctrl[k] for k in keep_c if k in ctrl}
     if args.clock == "wall":
         from .deadlines import summary
