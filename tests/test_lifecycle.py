@@ -272,8 +272,12 @@ def test_wall_clock_plant_reactivated_and_controller_deactivated(h):
     assert pi.trigger_activate() == R.SUCCESS and plant.trigger_activate() == R.SUCCESS
     assert h.spin_until(lambda: plant.k >= 100, 30)
     assert plant.trigger_deactivate() == R.SUCCESS
-    h.spin_for(0.05)                    # (what was published before is still being delivered)
-    k0, n_js, missed0, dropped0 = plant.k, len(got[T.JOINT_STATES]), plant.n["missed_periods"], plant.n["dropped_periods"]
+    k0 = plant.k
+    # what was published before is still being delivered (tens of ms on a loaded machine): up to
+    # sample k0, the last (one reliable writer: in order)
+    js = got[T.JOINT_STATES]
+    assert h.spin_until(lambda: js and T.stamp_ns(js[-1].header.stamp) == k0 * PNS, 10), (k0, len(js))
+    n_js, missed0, dropped0 = len(got[T.JOINT_STATES]), plant.n["missed_periods"], plant.n["dropped_periods"]
     h.spin_for(0.3)                     # 1200 periods inactive
     assert plant.k == k0 and len(got[T.JOINT_STATES]) == n_js
     t_act = time.monotonic_ns()
