@@ -174,6 +174,26 @@ def test_the_wall_clock_controller_goes_on_after_the_plant_stalled(harness, monk
     assert node.n["stream_restarts"] == 1 and node.n["skipped_samples"] == 0
 
 
+def test_the_timer_triggered_controller_takes_up_the_sample_after_a_stall(harness, monkeypatch):
+    """``trigger`` timer: the node's own tick computes from the latest sample; after a plant stall
+    longer than max_jump that sample is the one it caught up to, not a stray (the node's clock a
+    fake one; its ticks do not run here: the samples go to the handler directly)."""
+    from rclpy.serialization import serialize_message
+    h = harness
+    node = h.add(PINode(context=h.ctx, parameter_overrides=params(diagnostics_period=10.0, clock="wall",
+                                                                  control_delay=2, trigger="timer")))
+    now = [10**12]
+    _fake_clock(monkeypatch, now)
+    for k in (*range(5), 60, 61):               # 5-59 never published: the plant caught up
+        now[0] = 10**12 + k * PNS + (2_000 if k == 60 else 0)
+        node._on_joint_states(serialize_message(T.joint_states(k * PNS, [0.0] * 5, 0.0, 0.0)))
+        assert node.latest[0] == k * PNS, (k, node.n)
+    now[0] += PNS
+    node._on_joint_states(serialize_message(T.joint_states(2000 * PNS, [0.0] * 5, 0.0, 0.0)))   # another run's
+    assert node.latest[0] == 61 * PNS
+    assert node.n["stray_states"] == 1 and node.n["stream_resyncs"] == 0 and node.n["stream_restarts"] == 0
+
+
 def test_a_restarted_stream_resets_the_controller_and_is_answered(harness):
     h = harness
     c = Client(h)
