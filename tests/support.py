@@ -573,6 +573,16 @@ def canonical(data: bytes, type_name: str, little_endian: bool = True) -> bytes:
                                   little_endian=little_endian))
 
 
+def measured_sample(res, k: int) -> tuple:
+    """Sample k of an offline run with a sensor model as a controller node takes it: the measured
+    (th_m, th_l, w_m, w_l) and joint_states' effort, the torques that acted over [t_{k-1}, t_k]
+    (sample 0: u_init and T_l(0))."""
+    y = res.measured[k]
+    T_m = res.u_init if k == 0 else res.T_m[k - 1]
+    T_l = res.T_l[0] if k == 0 else res.T_l[k - 1]
+    return y[0], y[1], y[2], y[3], T_m, T_l
+
+
 def sim_result(scenario: str, controller: str, delay: int):
     from backlash_common.scenario import load_scenario
     from backlash_tools.sim import simulate

@@ -17,7 +17,7 @@ from backlash_pi.pi_node import PINode
 from backlash_plant.plant_node import PlantNode
 from backlash_tools.sim import simulate
 
-from support import SCENARIOS, Collector, Harness, params
+from support import SCENARIOS, Collector, Harness, measured_sample, params
 
 pytestmark = pytest.mark.ros
 
@@ -49,10 +49,7 @@ def _send_profile(h, node, ref, load, res):
 
 def _measured(res, k):
     """The measured joint_states of the offline run's sample k (effort: the torques that acted)."""
-    y = res.measured[k]
-    Tm = res.u_init if k == 0 else res.T_m[k - 1]
-    Tl = res.T_l[0] if k == 0 else res.T_l[k - 1]
-    return T.measured_joint_states(k * PNS, y[0], y[1], y[2], y[3], Tm, Tl)
+    return T.measured_joint_states(k * PNS, *measured_sample(res, k))
 
 
 @pytest.mark.parametrize("kind", ["pi", "mpc"])

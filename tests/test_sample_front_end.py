@@ -14,6 +14,8 @@ from backlash_common.scenario import load_scenario
 from backlash_plant.estimation import MAX_BRIDGE, EstimatedController, SampleFrontEnd, make_estimator
 from backlash_tools.sim import make_controller, simulate
 
+from support import measured_sample
+
 PNS = 250_000
 
 
@@ -24,10 +26,8 @@ def _short(name, duration=0.1):
 def _meas(res, k, drop_load=False):
     """Sample k as the node hands it over: the measured joints and joint_states' effort (the
     torques that acted over [t_{k-1}, t_k]; the load's NaN without a load joint)."""
-    y = res.measured[k]
-    Tm = res.u_init if k == 0 else res.T_m[k - 1]
-    Tl = res.T_l[0] if k == 0 else res.T_l[k - 1]
-    return y[0], y[1], y[2], y[3], Tm, math.nan if drop_load else Tl
+    y = measured_sample(res, k)
+    return y[:5] + (math.nan,) if drop_load else y
 
 
 def _feed(front, res, ks, load_at, drop_load=False):

@@ -258,8 +258,7 @@ class ControllerNode(Refusals, ManagedNode):
         self.compute = Samples(400_000)
         self.rt = {}
         self._state_every = 1 if self.sim else p["state_every"]
-        self._arrival_off = self._arrival_next = 2 ** 62    # wall clock: min(arrival - stamp), see _too_late
-        self._arrival_count = 0
+        self._forget_arrivals()         # wall clock: min(arrival - stamp), see _lateness
         self._last_info = None
         self._throttle = Throttle(1.0)
         self.ticks = TickStats(self.period_ns)
@@ -350,8 +349,7 @@ class ControllerNode(Refusals, ManagedNode):
             self.latest = None
             self._last_tick_stamp = -1
             self._last_info = None
-            self._arrival_off = self._arrival_next = 2 ** 62
-            self._arrival_count = 0
+            self._forget_arrivals()
         self._timers = [self.create_timer(self.cfg["diagnostics_period"], self.publish_diagnostics)]
         if not self.sim and not self.on_sample:
             self._timers.append(self.create_timer(self.period, self._wall_tick,
@@ -496,8 +494,7 @@ class ControllerNode(Refusals, ManagedNode):
         self.latest = None
         self._last_tick_stamp = -1
         if r != SS.RESUME:               # another timeline: its deliveries are measured afresh
-            self._arrival_off = self._arrival_next = 2 ** 62
-            self._arrival_count = 0
+            self._forget_arrivals()
         self._last_info = None
         what = {SS.RESTART: "the sample stream restarted", SS.RESUME: "the sample stream resumed (the restart "
                 "was a stray sample)", SS.RESYNC: "another sample stream taken up"}[r]
@@ -551,6 +548,11 @@ class ControllerNode(Refusals, ManagedNode):
         if s == 0:
             return False          # sample 0 is resent until answered: the plant's clock starts after it
         return self._lateness(s, now) > self.delay * self.period_ns - margin_ns
+
+    def _forget_arrivals(self) -> None:
+        """No delivery seen yet: the next sample's is the fastest (a new stream's timeline)."""
+        self._arrival_off = self._arrival_next = 2 ** 62
+        self._arrival_count = 0
 
     def _lateness(self, s: int, now: int) -> int:
         """Wall clock: how much later (ns) than the fastest delivery seen sample ``s`` arrived
