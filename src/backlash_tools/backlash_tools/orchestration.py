@@ -34,7 +34,11 @@ class RunError(RuntimeError):
 #: Fast DDS profile for the run's processes (unless FASTRTPS_DEFAULT_PROFILES_FILE is set):
 #: reliable writers heartbeat every 50 ms instead of 3 s, so that a sample a busy reader lost
 #: (a full shared-memory port queue when the two cores are oversubscribed) is repaired at once,
-#: and a late-joining transient-local reader gets its history quickly.
+#: and a late-joining transient-local reader gets its history quickly. NACKs are ignored for 5 ms
+#: after a sample was sent (``nackSupressionDuration``; Fast DDS's default 0 re-arms that timer at
+#: every sample, which wakes the participant's event thread once per message: 1.2-1.7 wakes and
+#: 14-19 us of CPU per 4 kHz period per process, measured; 0.15 and 1.5 us with this). A lost
+#: sample is still repaired at the next heartbeat.
 FASTDDS_PROFILES = """<?xml version="1.0" encoding="UTF-8" ?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <data_writer profile_name="backlash_writer" is_default_profile="true">
@@ -42,6 +46,7 @@ FASTDDS_PROFILES = """<?xml version="1.0" encoding="UTF-8" ?>
       <initialHeartbeatDelay><sec>0</sec><nanosec>1000000</nanosec></initialHeartbeatDelay>
       <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
       <nackResponseDelay><sec>0</sec><nanosec>1000000</nanosec></nackResponseDelay>
+      <nackSupressionDuration><sec>0</sec><nanosec>5000000</nanosec></nackSupressionDuration>
     </times>
   </data_writer>
   <data_reader profile_name="backlash_reader" is_default_profile="true">
