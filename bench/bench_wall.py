@@ -41,7 +41,8 @@ paper_fig3; the encoders' scenario has its own control delay, 1):
     recfifo-pi                the recorder at SCHED_FIFO 40 (below the loop, above everything else)
     margin-pi, margin-mpc     paper-* with the plant's wake_margin (--wake-margin, default 40 us:
                               sleep to 40 us before each deadline, busy-wait the rest)
-    marginlong-pi, -mpc       long-* with the same wake margin
+    marginlong-pi, -mpc       long-* with the same wake margin; margindefault-mpc,
+                              marginlongdefault-mpc: default-mpc and longdefault-mpc with it
     timer-pi                  the previous loop design: plant on a 4 kHz rclpy timer, controller
                               on its own 4 kHz timer (wall_loop:=timer, trigger:=timer)
     floor                     bench/wall_floor.py: the same loop with nothing in it (no physics, no
@@ -317,7 +318,7 @@ def main(argv=None) -> int:
             r = floor_run(a.floor_seconds, tmp, a.domain_id, recorder_fifo=int(kind or 0),
                           record=setup == "floor")
         elif setup in ("long", "longdirect", "marginlong", "longhog", "longnoaff", "longpin", "longhogplan",
-                       "longhogplanc", "longplanc", "longdefault", "longhogdefault"):
+                       "longhogplanc", "longplanc", "longdefault", "longhogdefault", "marginlongdefault"):
             if setup.startswith("longhog"):
                 procs = hog(a.hog, a.seconds_long + 60.0)
                 time.sleep(0.5)
@@ -327,7 +328,7 @@ def main(argv=None) -> int:
             if setup.startswith("longhogplan") or setup == "longplanc":
                 params = plan_params(a.plan, setup.endswith("c"))
             if setup.endswith("default"):
-                params = cli_params(kind, paper)
+                params = {**(cli_params(kind, paper) or {}), **(margin if setup.startswith("margin") else {})}
             try:
                 r = one_run(long_scenario(a.seconds_long, tmp, a.scenario), kind, tmp, a.domain_id,
                             record_batch=setup != "longdirect", node_params=params,
@@ -364,8 +365,8 @@ def main(argv=None) -> int:
                 kw["node_params"] = margin
             elif setup in ("plan", "planc"):
                 kw["node_params"] = plan_params(a.plan, setup == "planc")
-            elif setup == "default":
-                kw["node_params"] = cli_params(kind, paper)
+            elif setup in ("default", "margindefault"):
+                kw["node_params"] = {**(cli_params(kind, paper) or {}), **(margin if setup == "margindefault" else {})}
             elif setup in ("hog", "hogdelay", "hognoaff", "hogpin", "hogplan", "hogplanc", "hogdefault"):
                 if setup.startswith("hogplan"):
                     kw["node_params"] = plan_params(a.plan, setup == "hogplanc")
