@@ -35,10 +35,10 @@ class RunError(RuntimeError):
 #: reliable writers heartbeat every 50 ms instead of 3 s, so that a sample a busy reader lost
 #: (a full shared-memory port queue when the two cores are oversubscribed) is repaired at once,
 #: and a late-joining transient-local reader gets its history quickly. NACKs are ignored for 5 ms
-#: after a sample was sent (``nackSupressionDuration``; Fast DDS's default 0 re-arms that timer at
-#: every sample, which wakes the participant's event thread once per message: 1.2-1.7 wakes and
-#: 14-19 us of CPU per 4 kHz period per process, measured; 0.15 and 1.5 us with this). A lost
-#: sample is still repaired at the next heartbeat.
+#: after a sample was sent (``nackSupressionDuration``): with Fast DDS's default 0 every sample
+#: re-arms that timer and so wakes the participant's event thread, measured 1.2-1.7 wakes and
+#: 7-19 us of CPU per 4 kHz period per process (0.10-0.15 wakes and 1.2-1.9 us with 5 ms). A lost
+#: sample is still repaired, at the next heartbeat.
 FASTDDS_PROFILES = """<?xml version="1.0" encoding="UTF-8" ?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <data_writer profile_name="backlash_writer" is_default_profile="true">
