@@ -206,7 +206,8 @@ def floor_run(seconds: float, tmp: Path, domain: int, recorder_fifo: int = 0, re
         script = str(REPO / "bench" / "wall_floor.py")
         args = ["--seconds", str(seconds), "--domain", str(domain)]
         c = orch.start_argv("controller", [sys.executable, script, "controller", "--out", str(outc)] + args)
-        p = orch.start_argv("plant", [sys.executable, script, "plant", "--out", str(outp)] + args)
+        p = orch.start_argv("plant", [sys.executable, script, "plant", "--out", str(outp),
+                                      "--readers", "2" if record else "1"] + args)
         t_end = time.monotonic() + seconds + 60
         while p.poll() is None and time.monotonic() < t_end:
             time.sleep(0.05)

@@ -9,7 +9,8 @@ wall`` (plant FIFO 60 on CPU 0, controller FIFO 55 on CPU 1, memory locked). Wha
 misses, the project's loop cannot meet: deadline share with a delay of N periods, tick jitter, round
 trip, CPU per period.
 
-    python bench/wall_floor.py plant|controller --seconds S --delay N --domain D [--no-realtime] [--out JSON]
+    python bench/wall_floor.py plant|controller --seconds S --delay N --domain D [--no-realtime] [--readers R]
+        [--out JSON]
 """
 from __future__ import annotations
 
@@ -30,6 +31,9 @@ def main(argv=None) -> int:
     ap.add_argument("--delay", type=int, default=2)
     ap.add_argument("--domain", type=int, default=90)
     ap.add_argument("--no-realtime", action="store_true")
+    ap.add_argument("--readers", type=int, default=2,
+                    help="plant: start once this many readers of the samples are matched (2: the "
+                         "controller and the recorder; 1 without the recorder)")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     import rclpy
@@ -53,7 +57,7 @@ def main(argv=None) -> int:
         tmpl = CdrTemplate(T.joint_states(0, [0.0] * 5, 0.0, 0.0), [("position", 0), ("velocity", 0)])
         rt = {} if a.no_realtime else apply_realtime(60, cpus[:1], True, print, cpu_dma_latency=CPU_LATENCY)
         t_end = time.monotonic() + 20
-        while (pub.get_subscription_count() < 2 or sub.get_publisher_count() < 1) and time.monotonic() < t_end:
+        while (pub.get_subscription_count() < a.readers or sub.get_publisher_count() < 1) and time.monotonic() < t_end:
             time.sleep(0.01)
         time.sleep(0.5)
         n = int(a.seconds / 250e-6)
