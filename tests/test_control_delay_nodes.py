@@ -281,22 +281,53 @@ def test_realtime_refused_warns_once_and_goes_on(monkeypatch):
     class NoLock:
         def mlockall(self, flags):
             return -1
+
+        def prctl(self, *args):
+            return -1
     monkeypatch.setattr(R.os, "sched_setscheduler", refuse)
     monkeypatch.setattr(R.os, "sched_setaffinity", refuse)
     monkeypatch.setattr(R, "_lib", lambda: NoLock())
     warnings = []
     cpus = sorted(os.sched_getaffinity(0))
     got = R.apply_realtime(50, cpus[:1], True, warnings.append)
-    assert got == {"thread_priority": 0, "cpu_affinity": None, "lock_memory": False}
-    assert len(warnings) == 3
-    assert "thread_priority 50: SCHED_FIFO refused by the OS" in warnings[1]
-    assert "cpu_affinity" in warnings[0] and "lock_memory" in warnings[2]
+    assert got == {"thread_priority": 0, "cpu_affinity": None, "lock_memory": False, "timer_slack_ns": None}
+    assert len(warnings) == 4
+    assert warnings[0].startswith("timer slack 1 ns: refused by the OS")
+    assert "thread_priority 50: SCHED_FIFO refused by the OS" in warnings[2]
+    assert "cpu_affinity" in warnings[1] and "lock_memory" in warnings[3]
+    monkeypatch.undo()
     warnings.clear()
-    # a CPU this process may not use: one warning, not pinned
+    # a CPU this process may not use: one warning, not pinned; the timer slack is the thread's own
     got = R.apply_realtime(0, [1023], False, warnings.append)
     assert got["cpu_affinity"] is None and len(warnings) == 1 and "not available" in warnings[0]
     assert R.apply_realtime(0, None, False, warnings.append) == \
-        {"thread_priority": 0, "cpu_affinity": None, "lock_memory": False}
+        {"thread_priority": 0, "cpu_affinity": None, "lock_memory": False, "timer_slack_ns": R.TIMER_SLACK_NS}
+
+
+def test_the_loop_thread_gets_the_timer_slack_and_other_threads_keep_theirs():
+    """A normal thread's timed sleep may end up to its timer slack late (50 us by default):
+    apply_realtime gives the calling thread (the node's loop) TIMER_SLACK_NS, and only it."""
+    import threading
+
+    import backlash_common.realtime as R
+    seen = {}
+
+    def loop():
+        seen["before"] = R._lib().prctl(R.PR_GET_TIMERSLACK, 0, 0, 0, 0)
+        seen["got"] = R.apply_realtime(0, None, False)
+        seen["after"] = R._lib().prctl(R.PR_GET_TIMERSLACK, 0, 0, 0, 0)
+    lib = R._lib()
+    was = lib.prctl(R.PR_GET_TIMERSLACK, 0, 0, 0, 0)
+    assert lib.prctl(R.PR_SET_TIMERSLACK, 50_000, 0, 0, 0) == 0     # Linux's default (an earlier test's
+    try:                                                            # apply_realtime may have set this one's)
+        t = threading.Thread(target=loop)
+        t.start()
+        t.join()
+        assert seen["before"] == 50_000                   # a new thread starts with its creator's
+        assert seen["after"] == seen["got"]["timer_slack_ns"] == R.TIMER_SLACK_NS
+        assert lib.prctl(R.PR_GET_TIMERSLACK, 0, 0, 0, 0) == 50_000
+    finally:
+        lib.prctl(R.PR_SET_TIMERSLACK, was, 0, 0, 0)
 
 
 def test_cpu_dma_latency_is_held_while_the_process_runs_and_refused_in_one_warning(tmp_path):
@@ -410,3 +441,27 @@ def test_realtime_parameters_of_the_wall_run():
                                                                "cpu_affinity": [1]}
     assert realtime_params("profile", [0, 1], pin=True) == {"thread_priority": 50, "lock_memory": True}
     assert "cpu_affinity" not in realtime_params("plant", [3], pin=True)      # one CPU: no pinning
+
+
+def test_no_realtime_plans_normal_scheduling_for_the_wall_nodes(tmp_path):
+    """--no-realtime (realtime=False) on the wall clock: every node at thread_priority 0 with
+    unlocked memory and no CPU latency request, overriding the nodes' own defaults (FIFO 50,
+    locked); on the sim clock no real-time parameter at all."""
+    from backlash_common import node_parameters as N
+    from backlash_tools.launch import plan
+
+    from support import write_scenario
+    path = str(write_scenario(tmp_path / "short.yaml", duration=0.01))
+    assert (N.THREAD_PRIORITY.default, N.LOCK_MEMORY.default) == (50, True)
+    for realtime in (True, False):
+        nodes = {n.role: n.params for n in plan(path, "pi", tmp_path / "bag", clock="wall", delay=2,
+                                                realtime=realtime)}
+        for role in ("controller", "plant", "profile"):
+            p = nodes[role]
+            if realtime:
+                assert p["thread_priority"] > 0 and p["lock_memory"] is True
+            else:
+                assert (p["thread_priority"], p["lock_memory"]) == (0, False) and "cpu_dma_latency" not in p
+        assert "thread_priority" not in nodes["recorder"]
+    sim = {n.role: n.params for n in plan(path, "pi", tmp_path / "bag", clock="sim")}
+    assert not any(k in p for p in sim.values() for k in ("thread_priority", "lock_memory", "cpu_dma_latency"))

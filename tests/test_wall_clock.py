@@ -49,6 +49,11 @@ def test_wall_run_semantics(kind, margin, solver, tmp_path):
                 + (["--solver", solver] if solver else []), env=marked_env(marker))
     assert p.returncode == 0, p.stderr[-3000:]
     m = json.loads(p.stdout)
+    for role in ("plant", "controller"):
+        # --no-realtime: normal scheduling, unlocked memory, where the nodes' defaults are FIFO 50
+        # and locked; the loop's timer slack is its own either way
+        rt = m["real_time"][f"{role}_realtime"]
+        assert (rt["thread_priority"], rt["lock_memory"], rt["timer_slack_ns"]) == (0, False, 1), rt
     want = resolve(sc, kind, "wall", solver=solver)       # backlash_tools.wall_defaults
     plan = want.command_plan or 0
     if kind == "mpc":

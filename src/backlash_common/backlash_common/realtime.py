@@ -3,8 +3,9 @@
 :func:`apply_realtime` gives SCHED_FIFO (``thread_priority``) and the affinity
 (``cpu_affinity``) to the calling thread, the node's loop, as ros2_control's controller_manager
 does to its update thread (the middleware's threads keep normal scheduling: see there why), and
-locks the process's memory (``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE)``) and holds a
-PM QoS CPU latency request (``cpu_dma_latency``: :class:`CpuLatencyRequest`). Where the OS refuses
+locks the process's memory (``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE)``), holds a
+PM QoS CPU latency request (``cpu_dma_latency``: :class:`CpuLatencyRequest`) and gives the loop
+thread a timer slack of :data:`TIMER_SLACK_NS` (:func:`set_timer_slack`). Where the OS refuses
 (no privilege, a CPU this process may not use) it warns once and goes on, as ros2_control's
 ``controller_manager`` does. :func:`sleep_until` sleeps to an absolute CLOCK_MONOTONIC time
 (``clock_nanosleep(TIMER_ABSTIME)``): a loop on absolute deadlines never accumulates drift;
@@ -36,6 +37,7 @@ def _lib():
         _libc.clock_nanosleep.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec),
                                           ctypes.c_void_p]
         _libc.mlockall.argtypes = [ctypes.c_int]
+        _libc.prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
     return _libc
 
 
@@ -43,6 +45,15 @@ CLOCK_MONOTONIC = 1
 TIMER_ABSTIME = 1
 MCL_CURRENT = 1
 MCL_FUTURE = 2
+PR_SET_TIMERSLACK = 29
+PR_GET_TIMERSLACK = 30
+
+#: timer slack of the loop thread (ns). Linux lets a normal thread's timed sleep end up to its
+#: slack late (default 50 us, to batch wake-ups); a SCHED_FIFO thread has none. So where FIFO is
+#: refused or off, a 4 kHz deadline sleep on this VM (no CPU latency request) ended 78-81 us late
+#: in the median, p99 122-186 us, against 28-35 and 66-83 us at 1 ns (docs/BENCHMARKS.md).
+#: Unprivileged: a thread may set its own.
+TIMER_SLACK_NS = 1
 
 
 def sleep_until(t_ns: int) -> None:
@@ -132,10 +143,13 @@ def apply_realtime(priority: int, cpus, lock_memory: bool, warn=None, cpu_dma_la
     a livelock. ``priority`` 0 leaves normal scheduling; ``cpus`` None or empty leaves the
     affinity; ``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE)`` for the process;
     ``cpu_dma_latency`` >= 0: the process holds a :class:`CpuLatencyRequest` (-1: none; a previous
-    request of this process is released first). Every refusal is reported once through
-    ``warn(text)`` and the node goes on without it."""
+    request of this process is released first). The thread's timer slack becomes
+    :data:`TIMER_SLACK_NS` (``"timer_slack_ns"``: what the kernel then reports, None where it
+    refuses). Every refusal is reported once through ``warn(text)`` and the node goes on
+    without it."""
     warn = warn or (lambda text: None)
-    out = {"thread_priority": 0, "cpu_affinity": None, "lock_memory": False}
+    out = {"thread_priority": 0, "cpu_affinity": None, "lock_memory": False,
+           "timer_slack_ns": set_timer_slack(TIMER_SLACK_NS, warn)}
     if cpus:
         cpus = sorted(set(int(c) for c in cpus))
         try:
@@ -194,6 +208,18 @@ def apply_realtime(priority: int, cpus, lock_memory: bool, warn=None, cpu_dma_la
                  "CPUs keep their idle states")
             out["cpu_dma_latency"] = None
     return out
+
+
+def set_timer_slack(ns: int, warn=None):
+    """Set the calling thread's timer slack to ``ns`` (> 0) nanoseconds; returns the slack the
+    kernel then reports, or None where it refuses (one line through ``warn``)."""
+    lib = _lib()
+    if lib.prctl(PR_SET_TIMERSLACK, int(ns), 0, 0, 0) != 0:
+        if warn is not None:
+            warn(f"timer slack {ns} ns: refused by the OS ({os.strerror(ctypes.get_errno())}); "
+                 "timed sleeps may end up to 50 us late")
+        return None
+    return int(lib.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0))
 
 
 def current_policy() -> dict:

@@ -73,6 +73,10 @@ REALTIME = {"plant": 60, "controller": 55, "profile": 50}
 #: arrival wake their thread at once (docs/BENCHMARKS.md: on this VM the wall loop's jitter p99
 #: and round trip about halved, CPU per period 20-30 % lower; lockstep 1.3-1.7x the steps/s)
 CPU_LATENCY = 0
+#: the nodes' parameters of a wall run without real time (--no-realtime): normal scheduling and
+#: unlocked memory, where the nodes' own defaults (ros2_control's) are SCHED_FIFO 50 and locked
+#: (cpu_dma_latency is off by default)
+NO_REALTIME = {"thread_priority": 0, "lock_memory": False}
 
 
 def realtime_params(role: str, cpus=None, pin: bool = False) -> dict:
@@ -150,7 +154,12 @@ def plan(scenario_path: str, controller: str, out, *, clock: str = "sim", delay:
     remaps = {} if ns == "/" else {"__ns": ns}
     publish_clock = ns == "/"
     sim = clock == "sim"
-    rt = (lambda role: realtime_params(role, cpus, pin_cpus)) if (realtime and not sim) else (lambda role: {})
+
+    def rt(role: str) -> dict:
+        """The real-time parameters of ``role`` (wall clock only: the nodes ignore them on sim)."""
+        if sim:
+            return {}
+        return realtime_params(role, cpus, pin_cpus) if realtime else dict(NO_REALTIME)
     batch, direct = recording(record, record_batch)
     # sim clock: the loop runs below the recorder's priority, so that on a busy machine the
     # scheduler slows the lockstep loop rather than starving the recorder (whose reader

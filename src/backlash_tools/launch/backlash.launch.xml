@@ -32,6 +32,12 @@
   <arg name="autostart" default="true" description="managed nodes configure and activate themselves; false: unconfigured, for a lifecycle manager"/>
 
   <let name="rt" value="$(eval '\'$(var clock)\' == \'wall\' and \'$(var realtime)\' == \'true\'')"/>
+  <!-- without realtime on the wall clock: normal scheduling, memory unlocked (the nodes' own defaults
+       are ros2_control's, FIFO 50 and locked, as backlash run's NO_REALTIME); on sim they are ignored -->
+  <let name="nort_priority" value="$(eval '0 if \'$(var clock)\' == \'wall\' else 50')"/>
+  <let name="nort_lock" value="$(eval '\'false\' if \'$(var clock)\' == \'wall\' else \'true\'')"/>
+  <let name="profile_priority" value="$(eval '50 if $(var rt) else $(var nort_priority)')"/>
+  <let name="profile_lock" value="$(eval '\'true\' if $(var rt) else \'$(var nort_lock)\'')"/>
   <let name="loop_prefix" value="$(eval '\'nice -n 5\' if \'$(var clock)\' == \'sim\' and \'$(var record)\' == \'true\' else \'\'')"/>
   <let name="rec" value="$(eval '1 if \'$(var record)\' == \'true\' else 0')"/>
 
@@ -59,6 +65,8 @@
       <param name="config" value="$(eval '\'$(var config)\' or \'paper-tuned\'')"/>
       <param name="solver" value="$(var solver)"/>
       <param name="command_plan" value="$(var command_plan)"/>
+      <param name="thread_priority" value="$(var nort_priority)"/>
+      <param name="lock_memory" value="$(var nort_lock)"/>
     </node>
     <node pkg="backlash_mpc" exec="mpc_node" name="mpc"
           if="$(eval '\'$(var controller)\' == \'mpc\' and $(var rt)')">
@@ -89,6 +97,8 @@
       <param name="record_batch" value="$(eval '0.05 if $(var rec) else 0.0')"/>
       <param name="wait_for_recorder" value="$(eval '1 if $(var rec) else 0')"/>
       <param name="config" value="$(var config)"/>
+      <param name="thread_priority" value="$(var nort_priority)"/>
+      <param name="lock_memory" value="$(var nort_lock)"/>
     </node>
     <node pkg="backlash_pi" exec="pi_node" name="pi"
           if="$(eval '\'$(var controller)\' == \'pi\' and $(var rt)')">
@@ -120,6 +130,8 @@
       <param name="start_delay" value="0.25"/>
       <param name="exit_when_done" value="true"/>
       <param name="publish_clock" value="$(eval '\'$(var namespace)\' == \'/\'')"/>
+      <param name="thread_priority" value="$(var nort_priority)"/>
+      <param name="lock_memory" value="$(var nort_lock)"/>
     </node>
     <node pkg="backlash_plant" exec="plant_node" name="plant" if="$(var rt)">
       <param name="scenario" value="$(var scenario)"/>
@@ -146,8 +158,8 @@
       <param name="wait_for_reference_subscribers" value="$(eval '2 + $(var rec)')"/>
       <param name="wait_for_load_subscribers" value="$(eval '4 + $(var rec)')"/>
       <param name="wait_for_horizon_subscribers" value="4"/>
-      <param name="thread_priority" value="50"/>
-      <param name="lock_memory" value="true"/>
+      <param name="thread_priority" value="$(var profile_priority)"/>
+      <param name="lock_memory" value="$(var profile_lock)"/>
     </node>
   </group>
 </launch>
