@@ -350,3 +350,4 @@ def test_the_sim_clock_summary_follows_simulated_time(harness):
     assert h.spin_until(lambda: len(summaries()) >= len(before) + 3, 5)
     h.spin_for(0.1)
     assert summaries()[len(before):] == [4 * PNS, 8 * PNS, 12 * PNS]
+    assert node.get_clock().now().nanoseconds == 12 * PNS     # the node clock: the last sample

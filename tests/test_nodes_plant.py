@@ -90,6 +90,8 @@ def test_standalone_defaults_steps_once_per_command(harness):
         c.send(k * PNS, 0.5)
         assert h.spin_until(lambda: c.latest() == (k + 1) * PNS, 5)
     assert plant.k == 40 and not plant.done
+    # the node's own clock is the simulated time of the sample it published last
+    assert plant.get_clock().now().nanoseconds == 40 * PNS
 
 
 def test_sample_0_waits_for_the_recorder_of_its_batches(harness):

@@ -107,6 +107,20 @@ def test_state_is_a_copy_and_mode_names():
     assert plant.gear_torque == 0.0
 
 
+def test_values_are_the_state_as_floats_bit_for_bit():
+    # the nodes publish `values`; `backlash sim` records `state`: a lockstep run equals it only
+    # if they are the same numbers (through impacts, contact and releases: both step paths)
+    plant = BacklashPlant(P, [30.0, 0.0, 0.0, 0.0, 0.0])
+    kinds = set()
+    for k in range(4000):
+        plant.step(5.0 if (k // 400) % 2 else -5.0, -1.0, DT)
+        v, x = plant.values, plant.state
+        assert all(type(f) is float for f in v)
+        assert np.array_equal(np.array(v), x)
+        kinds.update(e.kind for e in plant.events)
+    assert kinds == {"impact", "release"}
+
+
 def test_events_are_gear_events():
     plant = BacklashPlant(P, [30.0, 0.0, 0.0, 0.0, 0.0])
     for _ in range(10):

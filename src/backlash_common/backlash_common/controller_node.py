@@ -53,7 +53,6 @@ import time
 from backlash_msgs.msg import ControllerState, ProfileHorizon
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
-from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
 from . import topics as T
@@ -63,6 +62,7 @@ from .controller import Planning, Skippable
 from .input_subscription import InputSubscription
 from . import node_parameters as N
 from .managed_node import ManagedNode, declare_once
+from .node_clock import SimTime
 from .refusals import Refusals
 from .parameters import NodeConfigError, P, load_scenario_param
 from .profile_sync import PROFILE_HORIZON, ProfileSync, Schedule, checked_profile_value, horizon_qos
@@ -196,13 +196,12 @@ class ControllerNode(Refusals, ManagedNode):
         # the process's own loop takes the subscriptions (wall clock: trigger sample; sim clock:
         # sim_loop waitset); otherwise callbacks on the executor
         self.sample_loop = own_loop and p["receive"] == "waitset" and (self.on_sample or self.sim)
-        self._ros_clock = None
+        self._sim_time = None
         if self.sim and not self.get_parameter("use_sim_time").value:
             # simulated time without a /clock subscription: the node clock follows the stamps of
             # /joint_states, which are the /clock values (one message less per step)
             try:
-                self.get_clock()._set_ros_time_is_active(True)
-                self._ros_clock = self.get_clock()
+                self._sim_time = SimTime(self)
             except AttributeError:   # pragma: no cover - other rclpy versions
                 from rclpy.parameter import Parameter
                 self.set_parameters([Parameter("use_sim_time", value=True)])
@@ -621,8 +620,8 @@ class ControllerNode(Refusals, ManagedNode):
         r = self.retuner
         if r is not None and r.due:
             r.at_sample(s)           # live retuning: what was accepted applies at this sample boundary
-        if self._ros_clock is not None:
-            self._ros_clock.set_ros_time_override(Time(nanoseconds=s))
+        if self._sim_time is not None:
+            self._sim_time.set(s)
         w_ref = self.ref.value_at(s)
         T_l = self.load.value_at(s)
         k, rem = divmod(s, self.period_ns)
@@ -685,9 +684,12 @@ class ControllerNode(Refusals, ManagedNode):
             if not wait_acked((self.pub_cmd, self.pub_state) + ((self.pub_est,) if self.pub_est else ()),
                               self.cfg["ack_timeout"]):
                 self.n["ack_timeouts"] += 1
-        if n == 1:
-            self._cpu0 = time.process_time()
-        self._cpu1 = time.process_time()
+        if n <= 64 or n % 64 == 0:
+            # the process's CPU is a system call here (0.6 us): read every 64 samples in a long run
+            if n == 1:
+                self._cpu0 = time.process_time()
+            self._cpu1 = time.process_time()
+            self._cpu_n = n
 
     def spin_loop(self, executor, should_stop) -> bool:
         """The process's loop (run_node). Wall clock: apply the real-time settings; with trigger
@@ -781,7 +783,7 @@ class ControllerNode(Refusals, ManagedNode):
             out["estimator"] = self.scenario.estimator.type
             out.update(self.ctrl.n)
         if self.n["samples"] > 1:
-            out["cpu_per_sample"] = (self._cpu1 - self._cpu0) / (self.n["samples"] - 1)
+            out["cpu_per_sample"] = (self._cpu1 - self._cpu0) / (self._cpu_n - 1)
             out["cpu_share"] = out["cpu_per_sample"] / self.period
         if not self.sim:
             out["trigger"] = self.cfg["trigger"]

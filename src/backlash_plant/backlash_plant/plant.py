@@ -402,6 +402,13 @@ class BacklashPlant:
         return np.array([z[0], z[1], z[2] + z[3], z[3], z[4]])
 
     @property
+    def values(self) -> tuple:
+        """:attr:`state` as a tuple of Python floats, the same numbers (no array: a node packs it
+        per sample, and packing numpy scalars costs twice as much)."""
+        z0, z1, z2, z3, z4 = self._z.tolist()
+        return z0, z1, z2 + z3, z3, z4
+
+    @property
     def mode(self) -> str:
         return MODE_NAMES[self._mode]
 

@@ -46,7 +46,6 @@ import numpy as np
 from backlash_msgs.msg import GearEvents, GearState, ProfileHorizon
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
-from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
@@ -59,6 +58,7 @@ from backlash_common.diagnostics import diag_array, diag_status, flatten
 from backlash_common.input_subscription import InputSubscription
 from backlash_common import node_parameters as N
 from backlash_common.managed_node import ManagedNode, declare_once
+from backlash_common.node_clock import SimTime
 from backlash_common.refusals import Refusals
 from backlash_common.parameters import NodeConfigError, P, load_scenario_param
 from backlash_common.profile_sync import ProfileSync, Schedule, checked_profile_value
@@ -260,7 +260,7 @@ class PlantNode(Refusals, ManagedNode):
         self.late_ticks = 0             # ... more than half a period after their deadline
         self.steal = StealMeter()
         self.rt = {}                    # the real-time settings applied (spin_loop)
-        self._loop_cpu = [0, 0]         # deadline loop: thread CPU in the ticks, in the executor (ns)
+        self._executor_cpu_ns = 0       # deadline loop: the loop thread's CPU in the executor
         self._pub_wall = {}             # stamp -> monotonic ns of publication (latency)
         self._rt_off = 0                # system clock - monotonic clock (received_timestamp)
         self._wait_since = 0
@@ -343,15 +343,14 @@ class PlantNode(Refusals, ManagedNode):
                 self._t_js_motor = CdrTemplate(T.measured_joint_states(0, 0.0, np.nan, 0.0, np.nan, 0.0, 0.0),
                                                [("position", 0), ("velocity", 0), ("effort", 0)])
         parse_motor_torque_command_raw(self._t_cmd_probe())     # build the fast layout now, not at the first command
-        self._ros_clock = None
+        self._sim_time = None
         if self.sim and not self.get_parameter("use_sim_time").value:
             # the node's own clock is the simulated time it publishes on /clock
             try:
-                self.get_clock()._set_ros_time_is_active(True)
-                self._ros_clock = self.get_clock()
-                self._ros_clock.set_ros_time_override(Time(nanoseconds=0))
+                self._sim_time = SimTime(self)
+                self._sim_time.set(0)
             except AttributeError:   # pragma: no cover - other rclpy versions
-                self._ros_clock = None
+                self._sim_time = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.get_logger().info(
             f"clock={p['clock']} period={period * 1e6:g} us steps={'unlimited' if not steps else steps} "
@@ -411,11 +410,11 @@ class PlantNode(Refusals, ManagedNode):
         """Publish the current sample k (state, gear, events of the last interval, clock)."""
         ns = self.t_ns
         plant = self.plant
-        x = plant.state
+        x = plant.values
         self._pub_wall[ns] = time.monotonic_ns()
         # effort = torques that acted over the interval ending here (sample 0: u_init, T_l(0))
         if self.enc is None:
-            self.pub_js.publish(self._t_js.pack(ns, *self._js_values()))
+            self.pub_js.publish(self._t_js.pack(ns, x[2], x[3], x[0], x[1], self._eff_m, self._eff_l))
         else:
             self._publish_measured(ns, x)
         mode = plant.mode_code
@@ -430,8 +429,8 @@ class PlantNode(Refusals, ManagedNode):
             self.events_pending = []
         if self.pub_clock is not None:
             self.pub_clock.publish(self._t_clock.pack(ns))
-        if self._ros_clock is not None:
-            self._ros_clock.set_ros_time_override(Time(nanoseconds=ns))
+        if self._sim_time is not None:
+            self._sim_time.set(ns)
         if len(self._pub_wall) > 256:      # amortised: once every ~200 samples
             for s in [s for s in self._pub_wall if s < ns - 32 * self.period_ns]:
                 del self._pub_wall[s]
@@ -451,7 +450,7 @@ class PlantNode(Refusals, ManagedNode):
 
     def _js_values(self) -> tuple:
         """(th_m, th_l, w_m, w_l, T_m, T_l) of the current sample's joint_states."""
-        x = self.plant.state
+        x = self.plant.values
         return x[2], x[3], x[0], x[1], self._eff_m, self._eff_l
 
     # ================================================================ start-up
@@ -567,7 +566,7 @@ class PlantNode(Refusals, ManagedNode):
             if getattr(self, "enc", None) is None:
                 self.pub_js.publish(self._t_js.pack(self.t_ns, *self._js_values()))
             else:
-                self._publish_measured(self.t_ns, self.plant.state)
+                self._publish_measured(self.t_ns, self.plant.values)
         if wt > 0 and now - self._wait_since >= wt * 1e9:
             # watchdog: the command due did not come within sim_wait_timeout of wall time
             if self.wait_profile and not self.sync.ready(self.t_ns, None, self.load):
@@ -853,20 +852,19 @@ class PlantNode(Refusals, ManagedNode):
                     self._take_commands()               # the answer to sample 0 arms the clock
             thr = time.thread_time_ns
             margin = self._wake_margin_ns
-            cpu = self._loop_cpu        # [tick, executor] thread CPU (ns): where the period goes
+            # the ticks' thread CPU is the loop thread's less the executor's (stats): reading a
+            # thread's CPU is a system call here (0.5 us), so not twice per tick
             while not self.done and not should_stop():
                 target = self.deadline_of(self.k + 1)
                 now = wait_until(target, margin)
                 if now < target:
                     continue            # a signal ended the sleep
-                c0 = thr()
                 self._wall_tick(now)
-                c1 = thr()
-                cpu[0] += c1 - c0
                 i += 1
                 if i % spin_every == 0:
+                    c1 = thr()
                     executor.spin_once(timeout_sec=0)
-                    cpu[1] += thr() - c1
+                    self._executor_cpu_ns += thr() - c1
         finally:
             gc.enable()
         return True
@@ -914,8 +912,10 @@ class PlantNode(Refusals, ManagedNode):
                 thr = (self._thr_done if self.done else time.thread_time()) - self._thr_start
                 out["loop_cpu_per_period"] = thr / periods
                 if self.deadline_loop:
-                    out["tick_cpu_per_period"] = self._loop_cpu[0] * 1e-9 / periods
-                    out["executor_cpu_per_period"] = self._loop_cpu[1] * 1e-9 / periods
+                    # the loop thread's CPU outside the executor: the ticks and the sleeps between them
+                    ex = self._executor_cpu_ns * 1e-9
+                    out["tick_cpu_per_period"] = (thr - ex) / periods
+                    out["executor_cpu_per_period"] = ex / periods
             st = self.steal.share
             if st is not None:
                 out["steal"] = st
