@@ -50,6 +50,9 @@ paper_fig3; the encoders' scenario has its own control delay, 1):
                               recorder reading both topics (a second reader on each)
     floornorec                the same without the recorder: one reader per topic, as the stack
                               has with record_batch
+    sleepfloor                the plant's deadline sleep alone (a 4 kHz clock_nanosleep loop at its
+                              FIFO priority, latency request and timer slack): the floor of the tick
+                              jitter, --floor-seconds long
     long-pi, long-mpc         60 s: the paper's profile, then held (--seconds-long)
     longdirect-pi, -mpc       the same with the recorder's own readers (as direct-*)
     hog-pi, hog-mpc           paper_fig3 while a SCHED_FIFO 70 hog takes --hog of each CPU in 2 ms
@@ -91,7 +94,7 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_RUNS = "paper-pi,paper-mpc,delay1-pi,delay1-mpc,nort-pi,nolock-pi,pin-pi,nolatency-pi,recfifo-pi,timer-pi,floor"
+DEFAULT_RUNS = "paper-pi,paper-mpc,delay1-pi,delay1-mpc,nort-pi,nolock-pi,pin-pi,nolatency-pi,recfifo-pi,timer-pi,floor,sleepfloor"
 
 _HOG = """
 import os, sys, time
@@ -225,6 +228,39 @@ def floor_run(seconds: float, tmp: Path, domain: int, recorder_fifo: int = 0, re
             "steal": res["steal"], "loadavg": load, "zero_torque_steps": None}
 
 
+#: the sleep floor (``sleepfloor``): the plant's deadline sleep alone, with its real-time settings
+_SLEEP = """
+import json, sys, time
+from backlash_common.realtime import apply_realtime, sleep_until
+from backlash_common.stats import Samples, StealMeter
+from backlash_tools.launch import CPU_LATENCY, REALTIME
+n = int(float(sys.argv[1]) * 4000)
+rt = apply_realtime(REALTIME["plant"], None, True, lambda t: print(t, file=sys.stderr), cpu_dma_latency=CPU_LATENCY)
+late, steal = Samples(n), StealMeter()
+steal.start()
+pns = 250_000
+t = time.monotonic_ns() + pns
+for _ in range(n):
+    sleep_until(t)
+    late.add((time.monotonic_ns() - t) * 1e-9)
+    t += pns
+steal.stop()
+print(json.dumps({"jitter": late.summary(), "steal": steal.share, "rt": rt}))
+"""
+
+
+def sleep_floor(seconds: float) -> dict:
+    """The floor of the tick jitter: a 4 kHz clock_nanosleep loop at the plant's priority, latency
+    request and timer slack, nothing else (its lateness is what any tick of the plant starts with)."""
+    load = os.getloadavg()[0]
+    out = subprocess.run([sys.executable, "-c", _SLEEP, str(seconds)], capture_output=True, text=True,
+                         timeout=seconds + 60, check=True).stdout
+    res = json.loads(out.strip().splitlines()[-1])
+    j = res["jitter"]
+    return {"control_delay": None, "tick_jitter_median": j.get("median"), "tick_jitter_p99": j.get("p99"),
+            "tick_jitter_max": j.get("max"), "steal": res["steal"], "loadavg": load, "zero_torque_steps": None}
+
+
 def _rm(p: Path) -> None:
     import shutil
     shutil.rmtree(p, ignore_errors=True)
@@ -315,7 +351,9 @@ def main(argv=None) -> int:
             t_end = time.monotonic() + a.wait_max
             while os.getloadavg()[0] >= a.wait_load and time.monotonic() < t_end:
                 time.sleep(5)
-        if setup in ("floor", "floornorec"):
+        if setup == "sleepfloor":
+            r = sleep_floor(a.floor_seconds)
+        elif setup in ("floor", "floornorec"):
             r = floor_run(a.floor_seconds, tmp, a.domain_id, recorder_fifo=int(kind or 0),
                           record=setup == "floor")
         elif setup in ("long", "longdirect", "marginlong", "longhog", "longnoaff", "longpin", "longhogplan",
