@@ -69,6 +69,11 @@ def test_wall_run_semantics(kind, margin, solver, tmp_path):
     assert rt["deadlines"] == n - N and 0 <= rt["deadline_misses"] <= n - N
     assert rt["steal"] is None or 0.0 <= rt["steal"] <= 1.0
     assert rt["plant_realtime"]["wake_margin"] == margin
+    # the loop thread's CPU: the ticks (and the sleeps between them) and the executor, no more
+    pl = m["plant"]
+    assert pl["tick_cpu_per_period"] > 0 and pl["executor_cpu_per_period"] >= 0
+    assert pl["tick_cpu_per_period"] + pl["executor_cpu_per_period"] == pytest.approx(pl["loop_cpu_per_period"],
+                                                                                       rel=1e-9)
     assert not stack_processes(marker)
 
     js, gs, cmd, _cs = read_bag(out)

@@ -212,7 +212,8 @@ def _report(args, scenario, facts, read_trace) -> int:
     keep = ("watchdog_trips", "zero_torque_steps", "late_commands", "missed_periods", "dropped_periods",
             "rejected_commands", "latency_median", "latency_p99", "tick_missed_share", "tick_late_share",
             "deadlines", "deadline_misses", "held_steps", "cpu_per_period", "commander_refusals",
-            "commander_closings", "unpublished_samples")
+            "commander_closings", "unpublished_samples", "loop_cpu_per_period", "tick_cpu_per_period",
+            "executor_cpu_per_period")
     metrics["plant"] = {k: plant[k] for k in keep if k in plant}
     ctrl = final.get(args.controller) or stats.get(f"{args.controller} controller", {})
     keep_c = ("samples", "fallback_count", "compute_time_median", "compute_time_p99", "tick_missed_share",
