@@ -174,6 +174,39 @@ def test_the_wall_clock_controller_goes_on_after_the_plant_stalled(harness, monk
     assert node.n["stream_restarts"] == 1 and node.n["skipped_samples"] == 0
 
 
+def test_a_controller_held_off_from_the_start_judges_by_the_reception_not_by_its_taking(harness, monkeypatch):
+    """The plant's clock is judged from when the middleware received the samples (the receive
+    thread's ``received_timestamp``), not from when the controller's loop took them: a controller
+    that took every sample 50 periods late from the start (a loaded machine at normal scheduling)
+    skips those whose commands could only be late, and a plant's newest sample after a stall
+    longer than max_jump goes on: not a stray (taking times alone would have made the late
+    deliveries the fastest seen, the plant's clock 50 periods behind). Fake node clock."""
+    from rclpy.serialization import serialize_message
+    h = harness
+    c = Client(h)
+    node = h.add(PINode(context=h.ctx, parameter_overrides=params(diagnostics_period=10.0, clock="wall",
+                                                                  control_delay=2)))
+    _ready(h, c, node)
+    now = [10**12]
+    t0 = now[0]
+
+    def serve(k, late):
+        """Sample k, received on time by the middleware, taken ``late`` ns after that."""
+        raw = serialize_message(T.joint_states(k * PNS, [0.0] * 5, 0.0, 0.0))
+        recv = t0 + k * PNS
+        now[0] = recv + late
+        msgs = [(raw, {"received_timestamp": recv + node._rt_off})]
+        node._serve_queue(lambda: msgs.pop(0) if msgs else None)
+    _fake_clock(monkeypatch, now)
+    for k in range(5):
+        serve(k, late=50 * PNS)      # 12.5 ms late: more than max_jump (10 ms) and the delay
+    serve(60, late=0)                # samples 5-59 never published (the plant caught up)
+    serve(61, late=0)
+    assert h.spin_until(lambda: len(c.commands()) == 3, 5), node.n
+    assert [s // PNS for s, _ in c.commands()] == [0, 60, 61]
+    assert node.n["skipped_samples"] == 4 and node.n["stray_states"] == 0 and node.n["stream_resyncs"] == 0
+
+
 def test_the_timer_triggered_controller_takes_up_the_sample_after_a_stall(harness, monkeypatch):
     """``trigger`` timer: the node's own tick computes from the latest sample; after a plant stall
     longer than max_jump that sample is the one it caught up to, not a stray (the node's clock a

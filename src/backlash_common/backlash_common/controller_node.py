@@ -258,6 +258,7 @@ class ControllerNode(Refusals, ManagedNode):
         self.rt = {}
         self._state_every = 1 if self.sim else p["state_every"]
         self._forget_arrivals()         # wall clock: min(arrival - stamp), see _lateness
+        self._rt_off = time.time_ns() - time.monotonic_ns()   # system - monotonic (received_timestamp)
         self._last_info = None
         self._throttle = Throttle(1.0)
         self.ticks = TickStats(self.period_ns)
@@ -376,9 +377,10 @@ class ControllerNode(Refusals, ManagedNode):
             setattr(self, name, None)
 
     # ------------------------------------------------------------------ inputs
-    def _on_joint_states(self, raw: bytes, margin_ns: int = 0) -> None:
+    def _on_joint_states(self, raw: bytes, margin_ns: int = 0, arrival: int | None = None) -> None:
         """A sample (CDR bytes); wall clock: skipped if its command could reach the plant only
-        later than ``margin_ns`` before its deadline (``_too_late``)."""
+        later than ``margin_ns`` before its deadline (``_too_late``). ``arrival``: when the
+        middleware received it (monotonic ns; the process's own loop knows it), else when taken."""
         if not self.active:
             self.n["inactive_samples"] += 1     # an inactive controller computes nothing
             return
@@ -408,6 +410,8 @@ class ControllerNode(Refusals, ManagedNode):
             # too: a plant that stalled publishes only its newest sample, as far ahead as it stalled
             now = time.monotonic_ns()
             r = self.stream.offer(s, now - self._arrival_off)
+            if arrival is None:
+                arrival = now
         if r not in SS.ANSWERED:
             if r == SS.STRAY and self._throttle("stray_states"):
                 self.get_logger().warning(
@@ -443,7 +447,7 @@ class ControllerNode(Refusals, ManagedNode):
                 # no command from profile values not known to be complete (the plant holds)
                 self.n["profile_waits"] += 1
                 return
-            if self._too_late(s, now, margin_ns):
+            if self._too_late(s, now, margin_ns, arrival):
                 self.n["skipped_samples"] += 1
                 if self.sensed:
                     self._observe(s, y)
@@ -451,7 +455,7 @@ class ControllerNode(Refusals, ManagedNode):
             self._compute(s, *y)
         elif r != SS.REPEAT:
             if s:
-                self._lateness(s, now)              # (the stamp reached, for the stream rule)
+                self._lateness(s, now, arrival)     # (the stamp reached, for the stream rule)
             cur = self.latest
             if self.sensed and cur is not None and cur[0] != self._last_tick_stamp:
                 self._observe(cur[0], cur[1:])      # replaced before a tick computed it
@@ -534,10 +538,16 @@ class ControllerNode(Refusals, ManagedNode):
                 sub.drain()
         if queued is not None:
             for q in queued:
-                self._on_joint_states(q[0], margin_ns=2 * self.period_ns)
-        self._on_joint_states(last[0])
+                self._on_joint_states(q[0], 2 * self.period_ns, self._arrival(q[1]))
+        self._on_joint_states(last[0], 0, self._arrival(last[1]))
 
-    def _too_late(self, s: int, now: int, margin_ns: int = 0) -> bool:
+    def _arrival(self, info) -> int | None:
+        """When the middleware received a sample (monotonic ns) from its take's info (the receive
+        thread's time, however late the loop takes it); None where the info does not say."""
+        recv = info.get("received_timestamp") if info else None
+        return recv - self._rt_off if recv else None
+
+    def _too_late(self, s: int, now: int, margin_ns: int = 0, arrival: int | None = None) -> bool:
         """Wall clock: would the command of sample ``s`` (stamp, ns; taken at ``now``, monotonic ns)
         reach the plant only after its deadline (tick k+N)? The plant's clock (started once sample 0
         was answered) is estimated from the fastest delivery seen (arrival - stamp, its minimum over
@@ -546,28 +556,29 @@ class ControllerNode(Refusals, ManagedNode):
         could only be late (a drive's control interrupt skips an overrun the same way)."""
         if s == 0:
             return False          # sample 0 is resent until answered: the plant's clock starts after it
-        return self._lateness(s, now) > self.delay * self.period_ns - margin_ns
+        return self._lateness(s, now, arrival) > self.delay * self.period_ns - margin_ns
 
     def _forget_arrivals(self) -> None:
         """No delivery seen yet: the next sample's is the fastest (a new stream's timeline)."""
         self._arrival_off = self._arrival_next = 2 ** 62
         self._arrival_count = 0
 
-    def _lateness(self, s: int, now: int) -> int:
-        """Wall clock: how much later (ns) than the fastest delivery seen sample ``s`` arrived
-        (taken at ``now``); the fastest delivery (arrival - stamp) is the minimum over the last few
-        thousand samples, this one included."""
-        off = now - s
-        lo = self._arrival_off
+    def _lateness(self, s: int, now: int, arrival: int | None = None) -> int:
+        """Wall clock: how much later (ns) than the fastest delivery seen sample ``s`` is taken (at
+        ``now``); the fastest delivery (arrival - stamp, ``arrival`` the middleware's reception,
+        default ``now``) is the minimum over the last few thousand samples, this one included. The
+        reception, not the taking: a controller held off from the start would otherwise take its
+        own lateness for the plant's clock, and a plant's newest sample after a stall for a stray."""
+        off = (now if arrival is None else arrival) - s
         if off < self._arrival_next:
             self._arrival_next = off
         self._arrival_count += 1
         if self._arrival_count >= 4000:           # a new window: forget older minima
             self._arrival_off, self._arrival_next, self._arrival_count = self._arrival_next, off, 0
-        if off < lo:
+        if off < self._arrival_off:
             self._arrival_off = off
-            return 0
-        return off - lo
+        late = now - s - self._arrival_off
+        return late if late > 0 else 0
 
     def _on_reference(self, msg: JointState) -> None:
         try:
