@@ -126,6 +126,15 @@ def _fake_clock(monkeypatch, now):
                                                     process_time=time.process_time))
 
 
+def _wall_pi(h):
+    """A client and a ready wall-clock PI node (delay 2) of harness ``h``."""
+    c = Client(h)
+    node = h.add(PINode(context=h.ctx, parameter_overrides=params(diagnostics_period=10.0, clock="wall",
+                                                                  control_delay=2)))
+    _ready(h, c, node)
+    return c, node
+
+
 def test_the_wall_clock_controller_goes_on_after_the_plant_stalled(harness, monkeypatch):
     """A plant held up for longer than max_jump (a loaded VM: 55 periods, max_jump 40) publishes
     only its newest sample once it caught up: the stream goes on (it is where the plant's clock
@@ -136,10 +145,7 @@ def test_the_wall_clock_controller_goes_on_after_the_plant_stalled(harness, monk
     node's clock is a fake one here."""
     from rclpy.serialization import serialize_message
     h = harness
-    c = Client(h)
-    node = h.add(PINode(context=h.ctx, parameter_overrides=params(diagnostics_period=10.0, clock="wall",
-                                                                  control_delay=2)))
-    _ready(h, c, node)
+    c, node = _wall_pi(h)
     now = [10**12]
     w = {k: 0.01 * k for k in range(2000)}
 
@@ -183,10 +189,7 @@ def test_a_controller_held_off_from_the_start_judges_by_the_reception_not_by_its
     deliveries the fastest seen, the plant's clock 50 periods behind). Fake node clock."""
     from rclpy.serialization import serialize_message
     h = harness
-    c = Client(h)
-    node = h.add(PINode(context=h.ctx, parameter_overrides=params(diagnostics_period=10.0, clock="wall",
-                                                                  control_delay=2)))
-    _ready(h, c, node)
+    c, node = _wall_pi(h)
     now = [10**12]
     t0 = now[0]
 
