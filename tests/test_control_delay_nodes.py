@@ -304,6 +304,35 @@ def test_realtime_refused_warns_once_and_goes_on(monkeypatch):
         {"thread_priority": 0, "cpu_affinity": None, "lock_memory": False, "timer_slack_ns": R.TIMER_SLACK_NS}
 
 
+def test_a_loop_woken_by_arrivals_gets_its_reception_threads_above_it(monkeypatch):
+    """Only the loop thread gets SCHED_FIFO; the middleware's other threads SCHED_RR 1; with
+    reception_above (a controller on trigger sample) Fast DDS's transport reception threads SCHED_RR
+    one above the loop, its SHM watchdog and event threads not; a loop at 99 has none above it."""
+    import backlash_common.realtime as R
+    names = {10: "python", 11: "dds.shm.7411", 12: "dds.udp.7411", 13: "dds.shm.wdog", 14: "dds.ev.0",
+             15: "dds.shm.25919", 16: "dds.udp.7400x"}
+    calls = {}
+    monkeypatch.setattr(R, "_threads", lambda: sorted(names))
+    monkeypatch.setattr(R, "_thread_name", names.get)
+    monkeypatch.setattr(R.threading, "get_native_id", lambda: 10)
+    monkeypatch.setattr(R.os, "sched_setscheduler", lambda t, pol, prm: calls.__setitem__(t, (pol, prm.sched_priority)))
+    monkeypatch.setattr(R, "set_timer_slack", lambda ns, warn=None: ns)
+    fifo = R.os.SCHED_FIFO | getattr(R.os, "SCHED_RESET_ON_FORK", 0)
+    rr = R.os.SCHED_RR
+    got = R.apply_realtime(55, None, False, reception_above=True)
+    assert calls == {10: (fifo, 55), 11: (rr, 56), 12: (rr, 56), 13: (rr, 1), 14: (rr, 1), 15: (rr, 56), 16: (rr, 1)}
+    assert (got["thread_priority"], got["middleware_threads"], got["reception_threads"]) == (55, 6, 3)
+    calls.clear()
+    got = R.apply_realtime(60, None, False)                 # the plant: it takes its commands at its tick
+    assert calls == {10: (fifo, 60), **{t: (rr, 1) for t in names if t != 10}} and "reception_threads" not in got
+    calls.clear()
+    got = R.apply_realtime(99, None, False, reception_above=True)
+    assert all(v == (rr, 1) for t, v in calls.items() if t != 10) and got["reception_threads"] == 0
+    calls.clear()
+    got = R.apply_realtime(0, None, False, reception_above=True)   # normal scheduling: nothing moved
+    assert calls == {} and "reception_threads" not in got
+
+
 def test_the_loop_thread_gets_the_timer_slack_and_other_threads_keep_theirs():
     """A normal thread's timed sleep may end up to its timer slack late (50 us by default):
     apply_realtime gives the calling thread (the node's loop) TIMER_SLACK_NS, and only it."""

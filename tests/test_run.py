@@ -79,6 +79,10 @@ def test_run_wall_clock(tmp_path):
     # the real-time settings were applied (root), or refused with a warning (0)
     assert rt["plant_realtime"]["thread_priority"] in (0, 60)
     assert rt["controller_realtime"]["thread_priority"] in (0, 55)
+    if rt["controller_realtime"]["thread_priority"]:
+        # its sample loop is woken by arrivals: Fast DDS's reception threads (by their names) above it
+        assert rt["controller_realtime"]["reception_threads"] >= 1, rt["controller_realtime"]
+        assert "reception_threads" not in rt["plant_realtime"]
     assert rt["deadlines"] == 798 and rt["steal"] is None or 0.0 <= rt["steal"] <= 1.0
 
 

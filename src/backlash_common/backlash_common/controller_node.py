@@ -712,7 +712,7 @@ class ControllerNode(Refusals, ManagedNode):
             def warn(text):
                 self.get_logger().warning(text)
             self.rt = apply_realtime(p["thread_priority"], p["cpu_affinity"], p["lock_memory"], warn,
-                                     cpu_dma_latency=p["cpu_dma_latency"])
+                                     cpu_dma_latency=p["cpu_dma_latency"], reception_above=self.on_sample)
         if not self.sample_loop:
             return False
         from .take import Waiter

@@ -2,7 +2,7 @@
 
 :func:`apply_realtime` gives SCHED_FIFO (``thread_priority``) and the affinity
 (``cpu_affinity``) to the calling thread, the node's loop, as ros2_control's controller_manager
-does to its update thread (the middleware's threads keep normal scheduling: see there why), and
+does to its update thread (the middleware's threads: SCHED_RR below it, see there why), and
 locks the process's memory (``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE)``), holds a
 PM QoS CPU latency request (``cpu_dma_latency``: :class:`CpuLatencyRequest`) and gives the loop
 thread a timer slack of :data:`TIMER_SLACK_NS` (:func:`set_timer_slack`). Where the OS refuses
@@ -18,6 +18,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
+import re
 import struct
 import threading
 import time
@@ -82,6 +83,9 @@ def wait_until(t_ns: int, margin_ns: int = 0) -> int:
 
 #: SCHED_RR priority of the middleware's threads when the loop runs at SCHED_FIFO (0: leave them)
 MIDDLEWARE_PRIORITY = 1
+#: the middleware's reception threads, by name: Fast DDS's one per transport port (``dds.shm.7411``,
+#: ``dds.udp.7411``; not its SHM watchdog ``dds.shm.wdog``)
+RECEPTION_THREAD = re.compile(r"dds\.(shm|udp)\.[0-9]+")
 
 
 def _threads() -> list[int]:
@@ -89,6 +93,14 @@ def _threads() -> list[int]:
         return [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:
         return []
+
+
+def _thread_name(tid: int) -> str:
+    try:
+        with open(f"/proc/self/task/{tid}/comm") as f:
+            return f.read().strip()
+    except OSError:
+        return ""
 
 
 #: the kernel's PM QoS CPU latency interface
@@ -129,21 +141,28 @@ _latency_request: CpuLatencyRequest | None = None
 
 
 def apply_realtime(priority: int, cpus, lock_memory: bool, warn=None, cpu_dma_latency: int = -1,
-                   latency_path: str = CPU_DMA_LATENCY) -> dict:
+                   latency_path: str = CPU_DMA_LATENCY, reception_above: bool = False) -> dict:
     """Apply the real-time settings, as ros2_control's controller_manager does, to the calling
     thread (the node's loop); returns what was applied:
     ``{"thread_priority": p or 0, "cpu_affinity": [cpus] or None, "lock_memory": bool}``, and with
     ``cpu_dma_latency`` >= 0 ``"cpu_dma_latency"``: the request held (us) or None (refused).
 
     Only the loop thread gets SCHED_FIFO (with SCHED_RESET_ON_FORK, so that threads it creates
-    later do not inherit it) and the affinity; the middleware's threads keep normal scheduling.
-    Measured: with Fast DDS's threads at SCHED_FIFO too, pinned to the loop's CPU, its
+    later do not inherit it) and the affinity; the process's other threads (the middleware's)
+    get SCHED_RR at :data:`MIDDLEWARE_PRIORITY`, above the machine's normal load and below every
+    loop, time-sliced among themselves (``"middleware_threads"``: how many). Measured: with Fast
+    DDS's threads at SCHED_FIFO at the loop's priority, pinned to the loop's CPU, its
     asynchronous writer thread once spun at 92 % of the CPU while every other thread of the
     process at its priority starved (FIFO does not time-slice), and the loop blocked on a mutex:
     a livelock. ``priority`` 0 leaves normal scheduling; ``cpus`` None or empty leaves the
     affinity; ``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE)`` for the process;
     ``cpu_dma_latency`` >= 0: the process holds a :class:`CpuLatencyRequest` (-1: none; a previous
-    request of this process is released first). The thread's timer slack becomes
+    request of this process is released first); ``reception_above`` (a loop that the arrival of a
+    message wakes: a controller's, trigger sample): the middleware's reception threads
+    (:data:`RECEPTION_THREAD`) at SCHED_RR one above the loop (``"reception_threads"``: how many),
+    so that the loop a delivery wakes does not preempt the delivery (measured, 6 of 6 alternations
+    in a wall run: the controller 6-17 us of CPU per period cheaper; the plant, whose loop takes
+    its commands at its tick, was dearer with it: docs/BENCHMARKS.md). The thread's timer slack becomes
     :data:`TIMER_SLACK_NS` (``"timer_slack_ns"``: what the kernel then reports, None where it
     refuses). Every refusal is reported once through ``warn(text)`` and the node goes on
     without it."""
@@ -177,17 +196,24 @@ def apply_realtime(priority: int, cpus, lock_memory: bool, warn=None, cpu_dma_la
         if out["thread_priority"] and MIDDLEWARE_PRIORITY:
             # the middleware's threads: round robin at the lowest real-time priority, above the
             # machine's normal load (a command waiting for its receive thread is a missed deadline)
-            # but below every loop, and time-sliced among themselves (no livelock)
-            n = 0
+            # but below every loop, and time-sliced among themselves (no livelock); with
+            # reception_above its reception threads just above the loop they wake (they block on
+            # their transport between messages: nothing there spins)
+            n = n_rx = 0
+            above = reception_above and priority < 99
             for t in _threads():
                 if t == me:
                     continue
+                rx = above and RECEPTION_THREAD.fullmatch(_thread_name(t)) is not None
                 try:
-                    os.sched_setscheduler(t, os.SCHED_RR, os.sched_param(MIDDLEWARE_PRIORITY))
+                    os.sched_setscheduler(t, os.SCHED_RR, os.sched_param(priority + 1 if rx else MIDDLEWARE_PRIORITY))
                     n += 1
+                    n_rx += rx
                 except (OSError, AttributeError):
                     pass
             out["middleware_threads"] = n
+            if reception_above:
+                out["reception_threads"] = n_rx
     if lock_memory:
         lib = _lib()
         if lib.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
