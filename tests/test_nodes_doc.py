@@ -11,6 +11,7 @@ import pytest
 
 from backlash_common import node_parameters as N
 from backlash_common.parameters import INT64_MAX, INT64_MIN, NodeConfigError, P
+from backlash_common.plant_params import MIN_PERIOD
 from backlash_tools import nodes_doc
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "NODES.md"
@@ -63,7 +64,7 @@ def test_unified_bounds():
         s = {p.name: p for p in nodes_doc.node_specs(exe)}
         assert (s["max_torque"].gt, s["max_torque"].le) == (0.0, 1e6)
         assert (s["max_load_torque"].gt, s["max_load_torque"].le) == (0.0, 1e6)
-        assert (s["period"].gt, s["period"].le) == (0.0, 1.0)
+        assert (s["period"].ge, s["period"].le) == (MIN_PERIOD, 1.0) == (1e-6, 1.0)
         assert (s["steps"].ge, s["steps"].le) == (-1, 2 ** 31 - 1)
         assert (s["ack_timeout"].ge, s["ack_timeout"].le) == (0.0, 60.0)
         assert (s["ack_every"].ge, s["ack_every"].le) == (0, 100000)

@@ -134,6 +134,13 @@ BAD = [
     (PlantNode, dict(clock="fast"), "'clock' = 'fast': must be one of 'sim', 'wall'"),
     (PlantNode, dict(command_timeout=1), "must be of type double"),
     (PlantNode, dict(period=0.0), "'period'"),
+    # a period that rounds to 0 ns (hypothesis found 4.3e-264 s reaching SampleStream's traceback)
+    (PlantNode, dict(period=4.277124932371081e-264), "'period' = 4.277124932371081e-264: must be finite, >= 1e-06"),
+    (PINode, dict(period=4.277124932371081e-264), "'period' = 4.277124932371081e-264: must be finite, >= 1e-06"),
+    (PINode, dict(period=250.5e-9), "'period' = 2.505e-07"),
+    (PINode, dict(period=1.0000005e-3), "must be a whole number of nanoseconds"),
+    (PINode, dict(max_jump=1e-300), "'max_jump' = 1e-300: must be >= period = 0.00025 s"),
+    (PINode, dict(max_jump=249e-6), "'max_jump' = 0.000249: must be >= period"),
     (PlantNode, dict(x0=[1.0, 2.0]), "'x0'"),
     (PlantNode, dict(x0=[0.0, 0.0, 0.0, 0.0, 1.0]), "th_b"),
     (PlantNode, dict(scenario="/nonexistent.yaml"), "'scenario'"),

@@ -57,6 +57,7 @@ def bad(**changes):
     (bad(reference=[{"t": 0.0, "value": 1.0}, {"t": 4.49423283715579e304, "value": 2.0}]),
      r"reference\[1\]\.t = 4.49.*<= 3600 s"),
     (bad(reference=[]), "reference"),
+    (bad(period=1e-300), r"scenario\.period = 1e-300: must be >= 1e-06 and <= 1 s"),
     (bad(load_torque=[{"t": 0.0, "value": 1.0, "slope": 2}]), "unknown key"),
     (bad(initial={"type": "spinning"}), "initial.type"),
     (bad(initial={"type": "steady", "speed": -100.0, "flank": 0}), "flank"),

@@ -111,8 +111,8 @@ COMMON_PARAMS = (
     P("max_jump", SS.MAX_JUMP, "a /joint_states sample up to this far ahead of the latest one (wall clock: or "
       "of the plant's clock, estimated from the fastest delivery seen) continues the stream (wall clock: "
       "skipped samples, a plant that stalled); farther ahead it is refused as a stray (counted) unless "
-      "stream_confirm samples in a row continue it (docs/INTERFACES.md, \"The sample stream\")",
-      unit="s", gt=0.0, le=3600.0),
+      "stream_confirm samples in a row continue it (docs/INTERFACES.md, \"The sample stream\"); at least "
+      "the period (the next sample is a period ahead)", unit="s", gt=0.0, le=3600.0),
     P("stream_confirm", SS.CONFIRM, "samples in a row, each continuing the last, that make another stream "
       "the one served (far ahead of it), or that establish a restarted stream (sample 0 again, or a jump "
       "back; until then the stream it replaced may resume)", ge=1, le=100000),
@@ -207,11 +207,11 @@ class ControllerNode(Refusals, ManagedNode):
                 self.set_parameters([Parameter("use_sim_time", value=True)])
         sc = load_scenario_param(p["scenario"])
         self.scenario = sc
-        if sc is not None and abs(sc.period - p["period"]) > 1e-15:
-            raise NodeConfigError(f"parameter 'period' = {p['period']!r}: differs from the scenario's "
-                                  f"period {sc.period!r} s")
         self.period = p["period"]
-        self.period_ns = int(round(self.period * 1e9))
+        self.period_ns = N.period_ns(self.period, sc)
+        if p["max_jump"] < self.period:
+            raise NodeConfigError(f"parameter 'max_jump' = {p['max_jump']!r}: must be >= period = {self.period!r} s "
+                                  "(the next sample is a period ahead)")
         self.delay = N.effective_delay(p["control_delay"], sc, p["clock"])
         extra = declare_once(self, self.extra_params(sc))
         self.cfg.update(extra)

@@ -28,7 +28,7 @@ Bounds, chosen once for every node:
 from __future__ import annotations
 
 from .parameters import CLOCK_MODES, NodeConfigError, P
-from .plant_params import SAMPLE_PERIOD
+from .plant_params import MIN_PERIOD, SAMPLE_PERIOD
 from .scenario import MAX_CONTROL_DELAY
 
 #: upper bound of the guard magnitudes (N m, rad/s)
@@ -56,8 +56,8 @@ AUTOSTART = P("autostart", True, "managed node: true = configure and activate at
 CLOCK = P("clock", "sim", "sim: lockstep on simulated time; wall: free-running 4 kHz wall timer",
           choices=CLOCK_MODES)
 SCENARIO = P("scenario", "", "scenario YAML (path, or name of a file in scenarios/)")
-PERIOD = P("period", SAMPLE_PERIOD, "sampling period tau; must equal the scenario's", unit="s",
-           gt=0.0, le=1.0)
+PERIOD = P("period", SAMPLE_PERIOD, "sampling period tau, a whole number of nanoseconds; must equal "
+           "the scenario's", unit="s", ge=MIN_PERIOD, le=1.0)
 STEPS = P("steps", -1, "samples to run: -1 = the scenario's duration (unlimited without a scenario), "
           "0 = unlimited", ge=-1, le=MAX_STEPS)
 INITIAL_TORQUE = P("initial_torque", 0.0, "motor torque before the first sample when there is no "
@@ -122,6 +122,18 @@ SHARED = {s.name: s for s in (AUTOSTART, CLOCK, SCENARIO, PERIOD, STEPS, INITIAL
                               RECEIVE, RECORD_BATCH, WAIT_FOR_RECORDER, THREAD_PRIORITY, CPU_AFFINITY, LOCK_MEMORY, CPU_DMA_LATENCY)}
 #: the real-time scheduling parameters, in the order the nodes declare them
 REALTIME = (THREAD_PRIORITY, CPU_AFFINITY, LOCK_MEMORY, CPU_DMA_LATENCY)
+
+
+def period_ns(period: float, scenario) -> int:
+    """Parameter ``period`` [s] in nanoseconds (the stamps are k * period_ns); NodeConfigError
+    where it differs from the scenario's or is not a whole number of nanoseconds."""
+    if scenario is not None and abs(scenario.period - period) > 1e-15:
+        raise NodeConfigError(f"parameter 'period' = {period!r}: differs from the scenario's period "
+                              f"{scenario.period!r} s")
+    ns = int(round(period * 1e9))
+    if abs(ns - period * 1e9) > 1e-3:
+        raise NodeConfigError(f"parameter 'period' = {period!r}: must be a whole number of nanoseconds")
+    return ns
 
 
 def effective_delay(value: int, scenario, clock: str) -> int:

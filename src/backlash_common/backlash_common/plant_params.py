@@ -14,6 +14,8 @@ from .validation import ConfigError, check_keys, check_real, load_yaml
 
 #: tau, the sampling period of every controller and node of the stack (paper, sec. 4.3).
 SAMPLE_PERIOD = 250e-6
+#: the shortest sampling period accepted (a 1 MHz loop): every stamp is k whole nanoseconds
+MIN_PERIOD = 1e-6
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .pi_params import PIParams
-from .plant_params import SAMPLE_PERIOD, PlantParams
+from .plant_params import MIN_PERIOD, SAMPLE_PERIOD, PlantParams
 from .sensing_params import EstimatorParams, SensorParams
 from .steady_state import steady_state
 from .validation import ConfigError, check_choice, check_int, check_real, load_yaml
@@ -180,7 +180,7 @@ class Scenario:
         name = data["name"]
         if not isinstance(name, str) or not name:
             raise ConfigError(f"scenario.name = {name!r}: must be a non-empty string")
-        period = check_real("scenario", "period", data.get("period", SAMPLE_PERIOD), gt=0.0, le=1.0, unit="s")
+        period = check_real("scenario", "period", data.get("period", SAMPLE_PERIOD), ge=MIN_PERIOD, le=1.0, unit="s")
         duration = check_real("scenario", "duration", data["duration"], gt=0.0, le=MAX_DURATION, unit="s")
         if abs(duration / period - round(duration / period)) > 1e-6:
             raise ConfigError(f"scenario.duration = {duration!r}: must be a multiple of period = {period!r} s")

@@ -188,14 +188,8 @@ class PlantNode(Refusals, ManagedNode):
                 params = PlantParams.from_dict({**params.to_dict(), **_yaml_fields(p["plant_params"])})
             except ConfigError as exc:
                 raise NodeConfigError(f"parameter 'plant_params' = {p['plant_params']!r}: {exc}") from None
-        period = p["period"]
-        if sc is not None and abs(sc.period - period) > 1e-15:
-            raise NodeConfigError(f"parameter 'period' = {period!r}: differs from the scenario's period "
-                                  f"{sc.period!r} s")
-        self.period = period
-        self.period_ns = int(round(period * 1e9))
-        if abs(self.period_ns - period * 1e9) > 1e-3:
-            raise NodeConfigError(f"parameter 'period' = {period!r}: must be a whole number of nanoseconds")
+        self.period = period = p["period"]
+        self.period_ns = N.period_ns(period, sc)
         if p["x0"] is not None:
             x0 = p["x0"]
             if len(x0) != 5:
