@@ -15,6 +15,9 @@ Each run reports, from the nodes' own counters (``backlash_tools.deadlines``) an
 * the paper's claims (rebounds, max impact speed) and *= sim*: the samples up to which the bag equals
   ``backlash sim --control-delay N`` bit for bit (all of them when no deadline changed the torque).
 
+A run that fails (a node that did not start or exited: ``RunError``) or whose bag is unreadable
+is a row that says why (``run_error``, ``bag_error``), and the benchmark goes on.
+
 Set-ups (``--runs``, comma-separated; default all but the 60 s ones and the hog; ``--scenario
 paper_fig3_steady`` or ``paper_fig3_encoders`` runs every one on that scenario instead of
 paper_fig3; the encoders' scenario has its own control delay, 1):
@@ -155,13 +158,20 @@ def one_run(path: Path, kind: str, tmp: Path, domain: int, delay=None, realtime=
     from backlash_tools.deadlines import summary
     from backlash_tools.launch import run
     from backlash_tools.metrics import compute_metrics
+    from backlash_tools.orchestration import RunError
     from backlash_tools.recording import read_trace
     sc = load_scenario(path)
     out = tmp / f"bag_{kind}_{time.monotonic_ns()}"
     load = os.getloadavg()[0]
-    facts = run(sc, kind, out, domain_id=domain, clock="wall", control_delay=delay, realtime=realtime,
-                node_params=node_params, recorder_priority=recorder_priority, record_batch=record_batch,
-                pin_cpus=pin_cpus)
+    try:
+        facts = run(sc, kind, out, domain_id=domain, clock="wall", control_delay=delay, realtime=realtime,
+                    node_params=node_params, recorder_priority=recorder_priority, record_batch=record_batch,
+                    pin_cpus=pin_cpus)
+    except RunError as exc:
+        # a run that failed (a node that did not start, or exited): a row that says why, with the
+        # node's log tail, not the end of the benchmark and of the rows measured before it
+        _rm(out)
+        return {"run_error": str(exc), "loadavg": load, "expected": sc.n_steps + 1}
     plant, ctrl = facts["stats"]["plant"], facts["stats"].get(kind, {})
     rt = summary(plant, ctrl, sc.period, steal=facts.get("steal"))
     row = {k: rt[k] for k in ("control_delay", "deadlines", "deadline_misses", "deadline_met_share",
@@ -296,6 +306,8 @@ def fmt(r: dict) -> str:
               f"{r['samples']}/{r['expected']}, = sim to {r['equal_to_sim']}")
     if "bag_error" in r:
         s += f"; BAG UNREADABLE ({r['bag_error']})"
+    if "run_error" in r:
+        s += f"; RUN FAILED: {r['run_error']}"
     return s
 
 
