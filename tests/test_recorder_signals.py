@@ -1,5 +1,6 @@
 """recorder_node as a process: SIGINT / SIGTERM close a complete bag, SIGKILL leaves a bag whose
-messages older than 1 s before the kill are recoverable; a bad output fails at once."""
+messages older than 1 s before the kill are recoverable; a bad output fails at once; a middleware
+teardown that hangs once the bag is closed does not hold the process."""
 from __future__ import annotations
 
 import signal
@@ -104,3 +105,31 @@ def test_unwritable_output_fails_at_start(tmp_path):
         assert words in proc.stderr and "recorder_node: error:" in proc.stderr
         assert "Traceback" not in proc.stderr
     assert sorted(p.name for p in (tmp_path / "used").iterdir()) == ["x"]
+
+
+HANGING_TEARDOWN = """
+import os, signal, sys, threading, time
+import backlash_tools.recorder_node as R
+R.TEARDOWN_MAX = 1.0
+R._teardown = lambda *a: time.sleep(3600)          # a middleware teardown that never ends
+threading.Timer(2.0, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+sys.exit(R.main(["recorder_node", "-o", sys.argv[1], "/joint_states"]))
+"""
+
+
+def test_a_teardown_that_hangs_after_the_bag_is_closed_does_not_hold_the_process(tmp_path):
+    """Once its bag is complete the recorder exits even if the middleware's teardown does not end
+    (seen once: killed 20 s after its report, and the run taken for failed): one warning line,
+    status 0, within TEARDOWN_MAX."""
+    bag = tmp_path / "bag"
+    t0 = time.monotonic()
+    p = subprocess.run([PY, "-c", HANGING_TEARDOWN, str(bag)], capture_output=True, text=True,
+                       timeout=60, env=child_env())
+    took = time.monotonic() - t0
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "recorded" in p.stdout                        # the report came before the teardown
+    warn = [ln for ln in p.stderr.splitlines() if "middleware's teardown" in ln]
+    assert len(warn) == 1 and "did not end within 1 s" in warn[0] and "Traceback" not in p.stderr
+    assert took < 30, took                               # not the hour the teardown would take
+    with BagReader(bag) as r:
+        assert not r.truncated

@@ -54,6 +54,7 @@ Exit codes: 0 ok, 1 recording failed (e.g. disk full), 2 bad arguments / output 
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import struct
 import sys
@@ -428,14 +429,50 @@ def main(args=None) -> int:
             print(node.report(), flush=True)
             if node.error is not None:
                 print(f"recorder_node: error: {node.error}", file=sys.stderr)
-            node.destroy_node()
-        if executor is not None:
-            executor.shutdown()
-        if context.ok():
-            rclpy.shutdown(context=context)
+        # the bag is complete: the middleware's teardown may not hold the process (seen once in
+        # ~50 runs: still there 20 s after its report, killed, and the run taken for failed)
+        if not _bounded(lambda: _teardown(node, executor, context), TEARDOWN_MAX):
+            print(f"recorder_node: warning: the middleware's teardown did not end within {TEARDOWN_MAX:g} s; "
+                  "exiting without it (the bag is complete)", file=sys.stderr, flush=True)
+            sys.stdout.flush()
+            os._exit(rc)
         for s, h in old.items():
             signal.signal(s, h)
     return rc
+
+
+#: s the middleware's teardown (node, executor, context) may take once the bag is closed
+TEARDOWN_MAX = 5.0
+
+
+def _teardown(node, executor, context) -> None:
+    if node is not None:
+        node.destroy_node()
+    if executor is not None:
+        executor.shutdown()
+    if context.ok():
+        rclpy.shutdown(context=context)
+
+
+def _bounded(fn, seconds: float) -> bool:
+    """Run ``fn`` in a daemon thread; False if it has not returned within ``seconds`` (its
+    exceptions are raised here)."""
+    import threading
+    err = []
+
+    def target():
+        try:
+            fn()
+        except BaseException as exc:   # noqa: BLE001 - re-raised in the caller
+            err.append(exc)
+    t = threading.Thread(target=target, name="teardown", daemon=True)
+    t.start()
+    t.join(seconds)
+    if t.is_alive():
+        return False
+    if err:
+        raise err[0]
+    return True
 
 
 if __name__ == "__main__":
