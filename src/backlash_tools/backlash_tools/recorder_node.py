@@ -58,6 +58,7 @@ import os
 import signal
 import struct
 import sys
+import threading
 import time
 from datetime import datetime
 from typing import Dict, List, Optional
@@ -435,7 +436,7 @@ def main(args=None) -> int:
             print(f"recorder_node: warning: the middleware's teardown did not end within {TEARDOWN_MAX:g} s; "
                   "exiting without it (the bag is complete)", file=sys.stderr, flush=True)
             sys.stdout.flush()
-            os._exit(rc)
+            os._exit(rc if sys.exc_info()[0] is None else 1)     # (an exception on its way: a failure)
         for s, h in old.items():
             signal.signal(s, h)
     return rc
@@ -457,7 +458,6 @@ def _teardown(node, executor, context) -> None:
 def _bounded(fn, seconds: float) -> bool:
     """Run ``fn`` in a daemon thread; False if it has not returned within ``seconds`` (its
     exceptions are raised here)."""
-    import threading
     err = []
 
     def target():
