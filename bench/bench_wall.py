@@ -173,11 +173,13 @@ def one_run(path: Path, kind: str, tmp: Path, domain: int, delay=None, realtime=
         _rm(out)
         return {"run_error": str(exc), "loadavg": load, "expected": sc.n_steps + 1}
     plant, ctrl = facts["stats"]["plant"], facts["stats"].get(kind, {})
-    rt = summary(plant, ctrl, sc.period, steal=facts.get("steal"))
+    rt = summary(plant, ctrl, sc.period, steal=facts.get("steal"), steal_burst=facts.get("steal_burst"),
+                 watchdog_stretches=facts.get("watchdog_stretches"))
     row = {k: rt[k] for k in ("control_delay", "deadlines", "deadline_misses", "deadline_met_share",
                               "zero_torque_steps", "tick_jitter_median", "tick_jitter_p99", "tick_jitter_max",
                               "round_trip_median", "round_trip_p99", "plant_cpu_per_period",
-                              "controller_cpu_per_period", "steal", "missed_periods")}
+                              "controller_cpu_per_period", "steal", "steal_burst", "watchdog_stretches",
+                              "missed_periods")}
     row["loadavg"] = load
     try:
         trace = read_trace(out)
@@ -297,7 +299,14 @@ def fmt(r: dict) -> str:
          f"jitter {us(r.get('tick_jitter_median'))}/{us(r.get('tick_jitter_p99'))}/{us(r.get('tick_jitter_max'))} us, "
          f"rtt {us(r.get('round_trip_median'))}/{us(r.get('round_trip_p99'))} us, CPU/period plant "
          f"{us(r.get('plant_cpu_per_period'))} us ctrl {us(r.get('controller_cpu_per_period'))} us, steal "
-         f"{pct(r.get('steal'))} %, load {r.get('loadavg', 0):.1f}")
+         f"{pct(r.get('steal'))} %")
+    if b := r.get("steal_burst"):
+        s += f" (at most {b['seconds'] * 1e3:.0f} ms of one CPU per command timeout)"
+    s += f", load {r.get('loadavg', 0):.1f}"
+    for w in r.get("watchdog_stretches") or ():
+        host = w.get("host_steal")
+        s += (f"; zero torque at {w['t']:.3f} s for {w['steps']} steps, host steal "
+              + ("/".join(f"{v * 1e3:.0f}" for v in host) + " ms" if host else "-"))
     if "skipped_samples" in r:
         s += (f", unpublished {r['unpublished_samples']} skipped {r['skipped_samples']} "
               f"late {r['late_commands']}")

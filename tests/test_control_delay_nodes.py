@@ -155,6 +155,31 @@ def test_wall_tick_logic_on_a_fake_clock():
         assert st["deadline_met_share"] == pytest.approx(3 / 11) and st["tick_ticks"] == 11
 
 
+def test_each_watchdog_stretch_is_reported_with_its_first_interval_and_its_steps():
+    """The plant's stats list each trip of the watchdog: the sample time of its first zero-torque
+    interval, its zero-torque steps, and the monotonic times of the trip and of the commands'
+    return (an open stretch up to now), which ``backlash run`` lays over the host's steal."""
+    P = 250e-6
+    with Harness() as h:
+        f = FakeClockPlant(h, control_delay=1, steps=12, command_timeout=2 * P, x0=[0.0] * 5)
+        p = f.node
+        f.command(0, 1.0)
+        for t in (1.05, 2.05, 3.05, 4.05, 5.05):
+            f.tick(t)                          # u_0, then held until it is 2 periods old: zero from 4
+        f.command(5, 2.0)
+        for t in (6.05, 7.05, 8.05, 9.05, 10.05, 11.05, 12.05):
+            f.tick(t)                          # u_5 from 6, held, zero again from 9 to the end
+        assert p.done
+        kinds = [kind for _k, _u, kind in f.kinds]
+        assert [k for k, _u, kind in f.kinds if kind == "zero"] == [4, 5, 9, 10, 11], kinds
+        st = p.stats()
+        got = st["watchdog_stretches"]
+        assert [(s["t"], s["steps"]) for s in got] == [(4 * P, 2), (9 * P, 3)]
+        assert sum(s["steps"] for s in got) == st["zero_torque_steps"] and st["watchdog_trips"] == 2
+        assert got[0]["from"] <= got[0]["to"] <= got[1]["from"] <= got[1]["to"] <= time.monotonic()
+        assert st["command_timeout"] == 2 * P
+
+
 def test_a_missed_deadline_takes_the_plan_entry_on_a_fake_clock():
     """A command's closed-loop plan (motor/plan/j): for a command that has not come at its tick the
     plant applies the newest plan's entry for that sample (planned_steps), then holds its last; a

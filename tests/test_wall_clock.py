@@ -158,3 +158,66 @@ def test_wall_run_semantics(kind, margin, solver, tmp_path):
     assert got["bag_missing_samples"] == 0 and got["bag_intervals"] == n - N
     text = run_cli(["analyze", str(out)], timeout=120).stdout
     assert "real time: control delay 2 (500 us)" in text and "host CPU steal" in text
+
+
+def test_a_silent_controller_trips_the_watchdog_and_the_report_says_when(tmp_path):
+    """A controller stopped (SIGSTOP) for 0.4 s of a wall run: the plant holds its last command,
+    applies zero torque once that has outlived its interval by command_timeout, until the commands
+    are back. The report gives that stretch (its first interval and its steps, which are the bag's
+    zero-torque intervals) with what the host took of each CPU around it; ``backlash analyze``
+    the stretch from the bag."""
+    import signal
+    from support import popen_run, reap
+    path = write_scenario(tmp_path / "s.yaml", duration=3.0)
+    sc = load_scenario(path)
+    pns = sc.period_ns
+    out, logs = tmp_path / "bag", tmp_path / "logs"
+    marker = f"silent-{os.getpid()}-{time.monotonic_ns()}"
+    p = popen_run([str(path), "--controller", "pi", "--clock", "wall", "--no-realtime", "--out", str(out),
+                   "--logs", str(logs), "--json"], marker)
+    stopped = None
+    try:
+        t_end = time.monotonic() + 120
+        while time.monotonic() < t_end and p.poll() is None:
+            plant_log = logs / "plant.log"
+            if plant_log.exists() and "starting: publishing sample 0" in plant_log.read_text(errors="replace"):
+                break
+            time.sleep(0.05)
+        time.sleep(1.0)                         # the clock is armed by the answer to sample 0
+        (ctrl,) = [pid for pid, cmd in stack_processes(marker) if "backlash_pi.pi_node" in cmd]
+        os.kill(ctrl, signal.SIGSTOP)
+        stopped = ctrl
+        time.sleep(0.4)
+        os.kill(ctrl, signal.SIGCONT)
+        stopped = None
+        rc, stdout, err = reap(p, 120)
+    finally:
+        if stopped is not None:
+            os.kill(stopped, signal.SIGCONT)
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    assert rc == 0, err[-3000:]
+    m = json.loads(stdout)
+    rt = m["real_time"]
+    stretches = rt["watchdog_stretches"]
+    assert rt["watchdog_trips"] >= 1 and len(stretches) == rt["watchdog_trips"], rt
+    assert sum(s["steps"] for s in stretches) == rt["zero_torque_steps"]
+    # 0.4 s without a command, of which the first command_timeout (0.1 s) held: most of the rest zero
+    assert max(s["steps"] for s in stretches) * sc.period > 0.1, stretches
+    for s in stretches:
+        assert s["from"] <= s["to"] and len(s["host_steal"]) == os.cpu_count(), s
+        assert all(0.0 <= v <= m["wall_time"] for v in s["host_steal"]), s
+    assert rt["steal_burst"] is None or 0.0 <= rt["steal_burst"]["seconds"] <= 0.12
+    # the bag: each stretch's intervals applied zero torque (effort of the sample after), the
+    # interval before it did not
+    js, _gs, _cmd, _cs = read_bag(out)
+    for s in stretches:
+        k0 = round(s["t"] * 1e9) // pns
+        assert js[k0 * pns][0].effort[0] != 0.0
+        assert all(js[(k + 1) * pns][0].effort[0] == 0.0 for k in range(k0, k0 + s["steps"])), s
+    assert not stack_processes(marker)
+    a = run_cli(["analyze", str(out), "--json"], timeout=120)
+    assert a.returncode == 0, a.stderr
+    got = json.loads(a.stdout)[0]["real_time"]
+    assert [(g["t"], g["steps"]) for g in got["watchdog_stretches"]] == [(s["t"], s["steps"]) for s in stretches]

@@ -1,6 +1,7 @@
 """``diagnostic_msgs`` helpers: one status per node, values as strings."""
 from __future__ import annotations
 
+import json
 from typing import Iterable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -28,6 +29,8 @@ def diag_array(stamp_ns: int, statuses: Iterable[DiagnosticStatus]) -> Diagnosti
 def _fmt(v) -> str:
     if isinstance(v, float):
         return repr(v)
+    if isinstance(v, (list, tuple, dict)):
+        return json.dumps(v)            # (backlash analyze decodes the values as JSON)
     return str(v)
 
 

@@ -1,6 +1,8 @@
 """Cheap statistics for the node loops: sample rings, throttles, wall-timer tick accounting."""
 from __future__ import annotations
 
+import bisect
+import os
 import time
 from array import array
 
@@ -154,3 +156,72 @@ class StealMeter:
         if a is None or b is None or b[1] <= a[1]:
             return None
         return (b[0] - a[0]) / (b[1] - a[1])
+
+
+def cpu_steal() -> tuple | None:
+    """Each CPU's steal so far from /proc/stat (the ``cpuN`` lines), in clock ticks; None where
+    there is no /proc/stat."""
+    try:
+        with open("/proc/stat", "rb") as f:
+            lines = f.read().split(b"\n")
+    except OSError:
+        return None
+    out = [int(ln.split()[8]) for ln in lines[1:]
+           if ln[:3] == b"cpu" and ln[3:4].isdigit() and len(ln.split()) > 8]
+    return tuple(out) or None
+
+
+class StealTimeline:
+    """Each CPU's steal over time, sampled by the caller (``sample()``, e.g. from a poll loop every
+    few tens of ms): the run's share hides a host holding one vCPU for a tenth of a second, the
+    time a command watchdog allows, which is what stops a loop whose thread sits on that vCPU.
+
+    ``burst(window)``: the most one CPU lost within ``window`` s; ``within(t0, t1)``: what each CPU
+    lost between the samples around ``[t0, t1]`` (CLOCK_MONOTONIC ns, the clock of
+    ``time.monotonic_ns`` in every process). Resolution: the samples' spacing and /proc/stat's
+    clock tick (10 ms)."""
+
+    __slots__ = ("t", "steal", "_tick", "_read")
+
+    def __init__(self, read=cpu_steal):
+        self._read = read
+        self._tick = 1.0 / os.sysconf("SC_CLK_TCK")
+        self.t: list = []
+        self.steal: list = []
+
+    def sample(self, now_ns: int | None = None) -> None:
+        v = self._read()
+        if v is not None:
+            self.t.append(time.monotonic_ns() if now_ns is None else now_ns)
+            self.steal.append(v)
+
+    def burst(self, window: float) -> dict | None:
+        """``{"seconds", "cpu", "at"}``: the most steal of one CPU between two samples at most
+        ``window`` s apart (``at``: monotonic s of the first), None with fewer than two samples."""
+        t, s, w = self.t, self.steal, int(window * 1e9)
+        best = None
+        j = 0
+        for i in range(len(t)):
+            j = max(j, i)
+            while j + 1 < len(t) and t[j + 1] - t[i] <= w:
+                j += 1
+            if j == i:
+                continue
+            for c, (a, b) in enumerate(zip(s[i], s[j])):
+                if best is None or b - a > best[0]:
+                    best = (b - a, c, t[i])
+        if best is None:
+            return None
+        return {"seconds": best[0] * self._tick, "cpu": best[1], "at": best[2] * 1e-9}
+
+    def within(self, t0_ns: int, t1_ns: int) -> list | None:
+        """Seconds each CPU lost from the last sample at or before ``t0_ns`` to the first at or
+        after ``t1_ns`` (the nearest ones where the timeline does not reach)."""
+        t = self.t
+        if len(t) < 2:
+            return None
+        i = max(bisect.bisect_right(t, t0_ns) - 1, 0)
+        j = min(bisect.bisect_left(t, t1_ns), len(t) - 1)
+        if j <= i:
+            j = min(i + 1, len(t) - 1)
+        return [(b - a) * self._tick for a, b in zip(self.steal[i], self.steal[j])]

@@ -76,6 +76,8 @@ NODE_NAME = "plant"
 #: SyncManager watchdog defaults to 100 ms; ros2_control's diff_drive_controller cmd_vel_timeout is
 #: 0.5 s), far above any deadline: 400 periods at 4 kHz, and 5x the 21 ms stalls this VM shows
 COMMAND_TIMEOUT = 0.1
+#: the watchdog stretches the stats list (each trip still counts in watchdog_trips)
+MAX_STRETCHES = 16
 WALL_LOOPS = ("deadline", "timer")
 #: backlash run --wake-margin sets it
 WAKE_MARGIN = P("wake_margin", 0.0, "wall clock, deadline loop: sleep to this much before each tick's "
@@ -238,6 +240,8 @@ class PlantNode(Refusals, ManagedNode):
         self._eff_m = self.u_init       # effort of the sample being published
         self._eff_l = 0.0
         self.watchdog_active = False
+        self._trip = None               # the open watchdog stretch: (t_ns, zero steps before, monotonic ns)
+        self._stretches: list = []      # the first MAX_STRETCHES closed ones (stats)
         self.load = Schedule(0.0)
         self.sync = ProfileSync()
         self.events_pending: list = []
@@ -708,6 +712,7 @@ class PlantNode(Refusals, ManagedNode):
         if kind == "zero" and not self.watchdog_active and self.sched.got_command:
             self.watchdog_active = True
             self.n["watchdog_trips"] += 1
+            self._trip = (self.t_ns, self.n["zero_torque_steps"] - 1, time.monotonic_ns())
             if self._throttle("watchdog"):
                 age = self.sched.age(self.k) * 1e-9
                 self.get_logger().warning(
@@ -718,10 +723,20 @@ class PlantNode(Refusals, ManagedNode):
                 self.publish_diagnostics(full=False)
         elif kind in ("command", "late") and self.watchdog_active:
             self.watchdog_active = False
+            if len(self._stretches) < MAX_STRETCHES:
+                self._stretches.append(self._stretch(time.monotonic_ns()))
+            self._trip = None
             if self._throttle("watchdog_back"):
                 self.get_logger().info(f"watchdog: commands are back at t = {self.t_ns * 1e-9:.6f} s")
             if self._throttle_diag("watchdog_back"):
                 self.publish_diagnostics(full=False)
+
+    def _stretch(self, end_ns: int) -> dict:
+        """The watchdog stretch open since ``_trip``: ``t`` (s, its first zero-torque interval),
+        ``steps``, ``from`` / ``to`` (CLOCK_MONOTONIC s of the trip and of the command's return)."""
+        t_ns, before, start = self._trip
+        return {"t": t_ns * 1e-9, "steps": self.n["zero_torque_steps"] - before, "from": start * 1e-9,
+                "to": end_ns * 1e-9}
 
     # ================================================================ wall clock
     def deadline_of(self, k: int) -> int:
@@ -892,6 +907,10 @@ class PlantNode(Refusals, ManagedNode):
         out["sample"] = self.k
         out["t"] = self.t_ns * 1e-9
         out["watchdog_active"] = self.watchdog_active
+        out["command_timeout"] = self.timeout_ns * 1e-9
+        out["watchdog_stretches"] = self._stretches + (
+            [self._stretch(int((self._t_done if self.done else time.monotonic()) * 1e9))]
+            if self._trip is not None else [])
         out["active"] = self.active
         if self.started:
             run = (self._t_done if self.done else time.monotonic()) - self._t_start

@@ -22,7 +22,13 @@ host's CPU steal):
   the controller skipped because they had queued up behind a late one (it computes the newest);
 - ``steal``: share of the machine's CPU time the hypervisor took over the run (``/proc/stat``;
   this project's machine is a VM whose host takes 0-28 % from run to run: a wall-clock figure
-  means little without it).
+  means little without it); ``steal_burst`` (``seconds``, ``cpu``): the most the host took of one
+  CPU within one ``command_timeout`` (a vCPU held that long stops a loop thread on it, and the
+  watchdog trips although the run's share is small);
+- ``watchdog_stretches``: per trip of the watchdog (the first 16), ``t`` (the sample time of its
+  first zero-torque interval), ``steps``, and from ``backlash run`` ``host_steal``: what the host
+  took of each CPU from ``command_timeout`` plus the control delay before the trip (the silence
+  began there) to the commands' return [s].
 
 From a bag (:func:`for_bag`): the last ``/diagnostics`` summaries of the plant and the controller
 (they hold those counters) and, checked from the samples themselves, ``bag_commands_as_due``: the
@@ -44,7 +50,8 @@ KEYS = ("control_delay", "samples", "expected_samples", "deadlines", "deadline_m
         "zero_torque_steps", "watchdog_trips", "planned_steps", "held_steps", "late_steps", "late_commands",
         "missed_periods", "dropped_periods", "tick_jitter_median", "tick_jitter_p99", "tick_jitter_max", "round_trip_median",
         "round_trip_p99", "plant_cpu_per_period", "plant_cpu_share", "controller_cpu_per_period",
-        "controller_cpu_share", "controller_backlog_max", "controller_skipped_samples", "steal", "period")
+        "controller_cpu_share", "controller_backlog_max", "controller_skipped_samples", "steal", "steal_burst",
+        "watchdog_stretches", "period")
 
 
 def _num(v) -> bool:
@@ -52,9 +59,10 @@ def _num(v) -> bool:
 
 
 def summary(plant: dict, controller: dict, period: float, *, steal=None, samples=None,
-            expected_samples=None) -> dict:
+            expected_samples=None, steal_burst=None, watchdog_stretches=None) -> dict:
     """The deadline accounting of one run from the nodes' final stats (see the module docstring);
-    ``steal`` (0..1) as measured around the run, else the plant's own measurement."""
+    ``steal`` (0..1) as measured around the run, else the plant's own measurement; ``steal_burst``
+    and ``watchdog_stretches`` as :func:`host_steal` made them, else the plant's stretches."""
     p, c = plant or {}, controller or {}
     d = {"control_delay": p.get("control_delay", c.get("control_delay")), "period": period,
          "samples": samples, "expected_samples": expected_samples}
@@ -73,6 +81,9 @@ def summary(plant: dict, controller: dict, period: float, *, steal=None, samples
     d["controller_skipped_samples"] = c.get("skipped_samples")
     st = steal if steal is not None else p.get("steal")
     d["steal"] = st if _num(st) else None
+    d["steal_burst"] = steal_burst
+    d["watchdog_stretches"] = watchdog_stretches if watchdog_stretches is not None else \
+        p.get("watchdog_stretches")
     rt = {k[3:]: v for k, v in p.items() if k.startswith("rt_")}
     if rt:
         d["plant_realtime"] = rt
@@ -80,6 +91,24 @@ def summary(plant: dict, controller: dict, period: float, *, steal=None, samples
     if rtc:
         d["controller_realtime"] = rtc
     return d
+
+
+def host_steal(plant: dict, timeline) -> dict:
+    """From a :class:`~backlash_common.stats.StealTimeline` sampled over the run and the plant's
+    final stats: ``steal_burst`` and the ``watchdog_stretches`` with their ``host_steal`` (see the
+    module docstring); {} without the plant's ``command_timeout``."""
+    timeout = plant.get("command_timeout")
+    if not _num(timeout):
+        return {}
+    delay, per = plant.get("control_delay"), plant.get("period")
+    lead = timeout + (delay * per if _num(delay) and _num(per) else 0.0)
+    stretches = [dict(s, host_steal=timeline.within(int((s["from"] - lead) * 1e9), int(s["to"] * 1e9)))
+                 for s in plant.get("watchdog_stretches") or ()]
+    return {"steal_burst": timeline.burst(timeout), "watchdog_stretches": stretches}
+
+
+def _ms(v) -> str:
+    return "-" if not _num(v) else f"{v * 1e3:.0f} ms"
 
 
 def _us(v) -> str:
@@ -116,7 +145,17 @@ def format_lines(d: dict) -> list[str]:
                  f"{d.get('missed_periods', '-')}, late commands {d.get('late_commands', '-')}")
     lines.append(f"  CPU per period: plant {_us(d.get('plant_cpu_per_period'))} "
                  f"({_pct(d.get('plant_cpu_share'), 0)}), controller {_us(d.get('controller_cpu_per_period'))} "
-                 f"({_pct(d.get('controller_cpu_share'), 0)}); host CPU steal {_pct(d.get('steal'), 1)}")
+                 f"({_pct(d.get('controller_cpu_share'), 0)}); host CPU steal {_pct(d.get('steal'), 1)}"
+                 + (f", at most {_ms(b['seconds'])} of CPU {b['cpu']} within a command timeout"
+                    if (b := d.get("steal_burst")) else ""))
+    stretches = d.get("watchdog_stretches") or []
+    for s in stretches[:3]:
+        host = s.get("host_steal")
+        lines.append(f"  watchdog: zero torque from t = {s['t']:.6f} s for {s['steps']} steps"
+                     + ("" if not host else "; the host took " + ", ".join(
+                         f"{_ms(v)} of CPU {c}" for c, v in enumerate(host)) + " from the silence's start to its end"))
+    if len(stretches) > 3:
+        lines.append(f"  watchdog: {len(stretches) - 3} more stretches")
     if "bag_commands_as_due" in d:
         lines.append(f"  from the samples: {d['bag_commands_as_due']}/{d.get('bag_intervals')} intervals applied "
                      f"the command due; {d.get('bag_missing_samples', 0)} samples missing")

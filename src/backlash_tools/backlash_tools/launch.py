@@ -299,8 +299,9 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
     graph = None
     facts = {"clock": clock, "controller": controller, "domain_id": domain_id, "namespace": ns,
              "log_dir": str(log_dir), "control_delay": delay, "record_batch": recording(record, record_batch)[0]}
-    from backlash_common.stats import StealMeter
+    from backlash_common.stats import StealMeter, StealTimeline
     steal = StealMeter()
+    timeline = StealTimeline()          # each CPU's, every poll of the plant below
     latency = None
     if realtime and clock == "sim":
         # idle CPUs poll over the run: a halted vCPU's wake-up goes through the hypervisor, and a
@@ -403,6 +404,7 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
                      + ("" if ns == "/" else f" in {ns}"))
         t_plant = time.monotonic()
         steal.start()
+        timeline.sample()
         while True:
             rc = plant.poll()
             if rc is not None:
@@ -413,6 +415,7 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
             if time.monotonic() > deadline:
                 raise RunError(f"timed out after {timeout:g} s (--timeout); plant log:\n{plant.tail()}")
             time.sleep(0.02)
+            timeline.sample()
         facts["plant_wall_time"] = time.monotonic() - t_plant
         steal.stop()
         facts["steal"] = steal.share
@@ -439,6 +442,9 @@ def run(scenario, controller: str, out, *, config=None, solver=None, clock="sim"
             st = c.stats()
             if st is not None:
                 facts.setdefault("stats", {})[n] = st
+        if clock == "wall":
+            from .deadlines import host_steal
+            facts.update(host_steal(facts.get("stats", {}).get("plant") or {}, timeline))
         facts["total_wall_time"] = time.monotonic() - t_begin
         facts["logs"] = {n: str(c.out_path) for n, c in orch.children.items()}
         if not ok or rcs.get("recorder", 0) not in (0, None):

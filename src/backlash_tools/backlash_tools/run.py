@@ -224,6 +224,8 @@ def _report(args, scenario, facts, read_trace) -> int:
     if args.clock == "wall":
         from .deadlines import summary
         metrics["real_time"] = summary(plant, ctrl, scenario.period, steal=facts.get("steal"),
+                                       steal_burst=facts.get("steal_burst"),
+                                       watchdog_stretches=facts.get("watchdog_stretches"),
                                        samples=n_samples, expected_samples=n_expected)
     import numpy as np
     n_cmd = int(np.isfinite(trace.T_m).sum())
