@@ -25,10 +25,11 @@ host's CPU steal):
   means little without it); ``steal_burst`` (``seconds``, ``cpu``): the most the host took of one
   CPU within one ``command_timeout`` (a vCPU held that long stops a loop thread on it, and the
   watchdog trips although the run's share is small);
-- ``watchdog_stretches``: per trip of the watchdog (the first 16), ``t`` (the sample time of its
-  first zero-torque interval), ``steps``, and from ``backlash run`` ``host_steal``: what the host
-  took of each CPU from ``command_timeout`` plus the control delay before the trip (the silence
-  began there) to the commands' return [s].
+- ``watchdog_stretches``: per trip of the watchdog (the plant's first ``MAX_STRETCHES``), ``t``
+  (the sample time of its first zero-torque interval), ``steps``, ``from`` / ``to`` (monotonic s
+  of the trip and of the commands' return), and from ``backlash run`` ``host_steal``: what the
+  host took of each CPU from ``command_timeout`` plus the control delay before the trip (the
+  silence began there) to the commands' return [s].
 
 From a bag (:func:`for_bag`): the last ``/diagnostics`` summaries of the plant and the controller
 (they hold those counters) and, checked from the samples themselves, ``bag_commands_as_due``: the
