@@ -28,6 +28,29 @@ class _Stop:
     signum = 0
 
 
+#: how often a node's own loop asks whether its context is still up: ``Context.ok()`` takes a lock
+#: and the context's handle (1.3 us here, more from cold caches after each sleep), once per
+#: period otherwise; a signal needs no asking (it sets ``_Stop.requested``)
+CONTEXT_CHECK_NS = 100_000_000
+
+
+def _should_stop(stop: _Stop, context, node):
+    """``should_stop`` for the node's own loop: the signal, done, deactivated, every call; the
+    context's shutdown every :data:`CONTEXT_CHECK_NS`."""
+    clock = time.monotonic_ns
+    next_check = [clock()]          # None once the context is down (for good)
+
+    def should_stop() -> bool:
+        if stop.requested or node.finished or not getattr(node, "active", True) or next_check[0] is None:
+            return True
+        now = clock()
+        if now < next_check[0]:
+            return False
+        next_check[0] = now + CONTEXT_CHECK_NS if context.ok() else None
+        return next_check[0] is None
+    return should_stop
+
+
 def run_node(factory, args=None, prog: str = "node") -> int:
     """Create the node with ``factory(context)``, spin it until SIGINT/SIGTERM or ``node.finished``.
 
@@ -83,8 +106,7 @@ def run_node(factory, args=None, prog: str = "node") -> int:
                 # returns False, or when done or deactivated, and the default loop follows
                 if own is not None and getattr(node, "active", True) and getattr(node, "activations", 1) != seen:
                     seen = getattr(node, "activations", 1)
-                    own(executor, lambda: (stop.requested or not context.ok() or node.finished
-                                           or not getattr(node, "active", True)))
+                    own(executor, _should_stop(stop, context, node))
                     continue
                 executor.spin_once(timeout_sec=0.05)
         except (KeyboardInterrupt, ExternalShutdownException):
