@@ -18,6 +18,11 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 _scratch("ROS_LOG_DIR", "backlash-roslog-")
 # Explicit-MPC regions are computed afresh per run, as on a new machine (never ~/.cache).
 _scratch("BACKLASH_CACHE_DIR", "backlash-regions-")
+# The temporary folder of the processes the tests start (xdist's workers, the runs): a run that
+# fails or is interrupted on purpose keeps its node logs in a folder of its own there (the path
+# is in its output); they go with the session instead of piling up in /tmp. This process has
+# already fixed its own (the scratch folders above), so pytest's tmp_path stays where it was.
+_scratch("TMPDIR", "backlash-tests-")
 
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
 _index = int(_worker[2:]) if _worker.startswith("gw") and _worker[2:].isdigit() else 0
