@@ -20,8 +20,9 @@ _scratch("ROS_LOG_DIR", "backlash-roslog-")
 _scratch("BACKLASH_CACHE_DIR", "backlash-regions-")
 # The temporary folder of the processes the tests start (xdist's workers, the runs): a run that
 # fails or is interrupted on purpose keeps its node logs in a folder of its own there (the path
-# is in its output); they go with the session instead of piling up in /tmp. This process has
-# already fixed its own (the scratch folders above), so pytest's tmp_path stays where it was.
+# is in its output); they go with the session instead of piling up in /tmp. This process's own
+# stays as it was (tempfile fixed it at the first mkdtemp, which comes before the variable is set),
+# and so does pytest's tmp_path.
 _scratch("TMPDIR", "backlash-tests-")
 
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
